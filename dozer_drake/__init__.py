@@ -1,0 +1,1 @@
+"""dozer_drake: NMPC of a hydraulic bulldozer blade as a Drake system diagram."""

@@ -1,0 +1,162 @@
+"""The one factory that builds the dozer's system diagram from a scenario."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from dozer_drake import physics
+from dozer_drake.body_motion import BodyMotionSource, body_pose_trajectory
+from dozer_drake.hydraulics import CylinderHydraulics
+from dozer_drake.plant import (
+    BladeEdgeSensor,
+    EdgeForceToGeneralized,
+    PrescribedBodyMotion,
+    add_dozer_plant,
+    check_plant_matches,
+    position_indices,
+    velocity_indices,
+)
+from dozer_drake.scenario import EdgeLoad, Scenario, TestLaw
+from dozer_drake.test_law import JointPdValveLaw
+from dozer_drake.valve import SpoolValve
+
+# Logged signals: logger name -> (subsystem, output port). Sampled every scenario.log_period_s.
+LOGGED_OUTPUTS = {
+    "joint_state": ("joint_state", "y0"),
+    "pressures": ("hydraulics", "pressures"),
+    "piston": ("hydraulics", "piston"),
+    "spool": ("valve", "spool"),
+    "command": ("controller", "command"),
+    "body_pose": ("body_pose", "y0"),
+    "edge_position": ("edge_sensor", "edge_position"),
+    "joint_reference": ("joint_reference", "y0"),
+}
+
+
+def _selector(rows: list[int], size: int) -> np.ndarray:
+    selection = np.zeros((len(rows), size))
+    selection[np.arange(len(rows)), rows] = 1.0
+    return selection
+
+
+def body_motion_source(scenario: Scenario) -> BodyMotionSource:
+    motion = scenario.body_motion
+    trajectory = body_pose_trajectory(motion.times_s, motion.x_m, motion.z_m, motion.pitch_rad)
+    return BodyMotionSource(trajectory, motion.speed_m_s)
+
+
+def edge_load_trajectory(load: EdgeLoad, duration_s: float) -> PiecewisePolynomial:
+    """[f_x, f_z] on the edge over time: zero, then a linear ramp to -downward_force_n."""
+    ramp = max(load.ramp_s, 1e-6)
+    times = [0.0, load.start_s, load.start_s + ramp, max(duration_s, load.start_s + ramp) + 1.0]
+    if load.start_s == 0.0:
+        times, forces = times[1:], [0.0, -1.0, -1.0]
+    else:
+        forces = [0.0, 0.0, -1.0, -1.0]
+    values = np.vstack([np.zeros(len(times)), load.downward_force_n * np.array(forces)])
+    return PiecewisePolynomial.FirstOrderHold(times, values)
+
+
+def joint_reference_trajectory(law: TestLaw) -> PiecewisePolynomial:
+    if len(law.times_s) == 1:
+        return PiecewisePolynomial(np.array([[law.theta1_rad[0]]]))
+    return PiecewisePolynomial.CubicShapePreserving(law.times_s, np.array([law.theta1_rad]),
+                                                    zero_end_point_derivatives=True)
+
+
+def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:
+    """Builds the dozer diagram: body-motion source, plant with prescribed body motion, valve,
+    cylinder hydraulics, edge load, the PD test law and loggers of every signal in
+    LOGGED_OUTPUTS. With a Meshcat, a MeshcatVisualizer shows it live."""
+    params = scenario.plant
+    builder = DiagramBuilder()
+    plant, scene_graph = add_dozer_plant(builder)
+    check_plant_matches(plant, params.arm)
+    nq, nv, nx = plant.num_positions(), plant.num_velocities(), plant.num_multibody_states()
+    body_q, arm_q = position_indices(plant)
+    _, arm_v = velocity_indices(plant)
+
+    def add(system, name):
+        system.set_name(name)
+        return builder.AddSystem(system)
+
+    body_motion = add(body_motion_source(scenario), "body_motion")
+    body_driver = add(PrescribedBodyMotion(plant), "body_driver")
+    valve = add(SpoolValve(params.valve), "valve")
+    hydraulics = add(CylinderHydraulics(params), "hydraulics")
+    edge_sensor = add(BladeEdgeSensor(plant), "edge_sensor")
+    edge_load = add(TrajectorySource(edge_load_trajectory(scenario.edge_load,
+                                                          scenario.duration_s)), "edge_load")
+    edge_force = add(EdgeForceToGeneralized(plant), "edge_force_to_generalized")
+    joint_state = add(MatrixGain(_selector([arm_q, nq + arm_v], nx)), "joint_state")
+    body_pose = add(MatrixGain(_selector(body_q, nx)), "body_pose")
+    torque_to_generalized = add(MatrixGain(_selector([arm_v], nv).T), "hydraulic_torque_map")
+    applied = add(Adder(2, nv), "applied_forces")
+    total = add(Adder(2, nv), "total_forces")
+
+    state = plant.get_state_output_port()
+    for consumer in (joint_state, body_pose):
+        builder.Connect(state, consumer.get_input_port())
+    for consumer in (body_driver, edge_sensor, edge_force):
+        builder.Connect(state, consumer.GetInputPort("plant_state"))
+    builder.Connect(valve.GetOutputPort("opening"), hydraulics.GetInputPort("opening"))
+    builder.Connect(joint_state.get_output_port(), hydraulics.GetInputPort("joint_state"))
+    builder.Connect(hydraulics.GetOutputPort("joint_torque"),
+                    torque_to_generalized.get_input_port())
+    builder.Connect(edge_load.get_output_port(), edge_force.GetInputPort("edge_force"))
+    builder.Connect(torque_to_generalized.get_output_port(), applied.get_input_port(0))
+    builder.Connect(edge_force.GetOutputPort("generalized_force"), applied.get_input_port(1))
+    for source, sink in (("pose", "desired_pose"), ("velocity", "desired_velocity"),
+                         ("acceleration", "desired_acceleration")):
+        builder.Connect(body_motion.GetOutputPort(source), body_driver.GetInputPort(sink))
+    builder.Connect(applied.get_output_port(), body_driver.GetInputPort("applied_force"))
+    builder.Connect(applied.get_output_port(), total.get_input_port(0))
+    builder.Connect(body_driver.GetOutputPort("generalized_force"), total.get_input_port(1))
+    builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
+
+    law = scenario.test_law
+    reference = add(TrajectorySource(joint_reference_trajectory(law), output_derivative_order=1),
+                    "joint_reference")
+    controller = add(JointPdValveLaw(law.kp_per_rad, law.kd_s_per_rad), "controller")
+    builder.Connect(joint_state.get_output_port(), controller.GetInputPort("joint_state"))
+    builder.Connect(reference.get_output_port(), controller.GetInputPort("joint_reference"))
+    builder.Connect(controller.GetOutputPort("command"), valve.GetInputPort("command"))
+
+    systems = {s.get_name(): s for s in builder.GetSystems()}
+    for log_name, (system_name, port_name) in LOGGED_OUTPUTS.items():
+        logger = LogVectorOutput(systems[system_name].GetOutputPort(port_name), builder,
+                                 scenario.log_period_s)
+        logger.set_name(f"log_{log_name}")
+
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat).set_name("meshcat_visualizer")
+
+    diagram = builder.Build()
+    diagram.set_name(f"dozer_{scenario.name}")
+    return diagram
+
+
+def set_initial_state(diagram: Diagram, context: Context, scenario: Scenario) -> None:
+    """Body on its prescribed pose and rates at t = 0, joint 1 at rest at the scenario's angle,
+    valve centred, and chamber pressures that hold the blade still there."""
+    plant = diagram.GetSubsystemByName("plant")
+    body_q, arm_q = position_indices(plant)
+    body_v, arm_v = velocity_indices(plant)
+    source = diagram.GetSubsystemByName("body_motion")
+    q = np.zeros(plant.num_positions())
+    v = np.zeros(plant.num_velocities())
+    t0 = context.get_time()
+    q[body_q] = source.evaluate(t0, 0)
+    v[body_v] = source.evaluate(t0, 1)
+    q[arm_q] = scenario.initial_theta1_rad
+    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context),
+                                    np.concatenate([q, v]))
+    params = scenario.plant
+    p_a, p_b = physics.holding_pressures(params.arm, params.cylinder, scenario.initial_theta1_rad,
+                                         scenario.initial_pressure_a_pa, body_pitch=q[body_q[2]])
+    hydraulics = diagram.GetSubsystemByName("hydraulics")
+    hydraulics.set_pressures(hydraulics.GetMyMutableContextFromRoot(context), p_a, p_b)

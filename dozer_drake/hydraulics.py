@@ -1,0 +1,89 @@
+"""CylinderHydraulics: chamber pressures of the lift cylinders and the torque they put on joint 1."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from dozer_drake import physics
+from dozer_drake.parameters import MachineParams
+
+PA_PER_MPA = 1.0e6
+
+
+class CylinderHydraulics(LeafSystem):
+    """Orifice flows (eqs. 5-8), chamber pressures (eqs. 9-10), force (11-12) and joint torque (2).
+
+    The two identical cylinders are lumped as the paper does: one pair of chamber pressures, each
+    cylinder fed half the valve flow, the torque of both summed.
+
+    Input ports:
+      opening: relative path openings [eps_PA, eps_PB, eps_AT, eps_BT] (from SpoolValve).
+      joint_state: [theta1 (rad), theta1_dot (rad/s)].
+    Output ports:
+      joint_torque: torque of all cylinders on joint 1 (N m), friction and end stops included.
+      pressures: [p_a, p_b] absolute chamber pressures (Pa).
+      piston: [x (m from full retraction), x_dot (m/s)].
+      cylinder_force: net axial force of one cylinder (N, positive extends).
+    Continuous state: [p_a, p_b] in MPa, because Drake's error control is absolute per state and
+    pressures in Pa would make the integrator take about 20x more steps.
+    """
+
+    def __init__(self, params: MachineParams):
+        super().__init__()
+        self._valve, self._cyl, self._arm = params.valve, params.cylinder, params.arm
+        self.DeclareVectorInputPort("opening", 4)
+        self.DeclareVectorInputPort("joint_state", 2)
+        p_a, p_b = physics.holding_pressures(self._arm, self._cyl, 0.0, 1.0e6)
+        self.DeclareContinuousState(BasicVector([p_a / PA_PER_MPA, p_b / PA_PER_MPA]), 0, 0, 2)
+        xc = {self.xc_ticket()}
+        joint = {self.xc_ticket(), self.input_port_ticket(self.get_input_port(1).get_index())}
+        self.DeclareVectorOutputPort("joint_torque", 1, self._calc_joint_torque,
+                                     prerequisites_of_calc=joint)
+        self.DeclareVectorOutputPort("pressures", 2, self._calc_pressures,
+                                     prerequisites_of_calc=xc)
+        self.DeclareVectorOutputPort("piston", 2, self._calc_piston,
+                                     prerequisites_of_calc={self.input_port_ticket(
+                                         self.get_input_port(1).get_index())})
+        self.DeclareVectorOutputPort("cylinder_force", 1, self._calc_force,
+                                     prerequisites_of_calc=joint)
+
+    def set_pressures(self, context, p_a_pa: float, p_b_pa: float) -> None:
+        """Sets the chamber pressures (Pa) in this system's context."""
+        context.SetContinuousState([p_a_pa / PA_PER_MPA, p_b_pa / PA_PER_MPA])
+
+    def _pressures_pa(self, context) -> np.ndarray:
+        return context.get_continuous_state_vector().CopyToVector() * PA_PER_MPA
+
+    def _piston_state(self, context):
+        theta, theta_dot = self.get_input_port(1).Eval(context)
+        x = physics.piston_position(self._arm, self._cyl, theta)
+        x_dot = physics.moment_arm(self._arm, theta) * theta_dot
+        return theta, x, x_dot
+
+    def _force(self, context):
+        theta, x, x_dot = self._piston_state(context)
+        p_a, p_b = self._pressures_pa(context)
+        return theta, physics.cylinder_force(self._cyl, p_a, p_b, x, x_dot)
+
+    def _calc_joint_torque(self, context, output: BasicVector):
+        theta, force = self._force(context)
+        output.SetAtIndex(0, physics.joint_torque(self._arm, self._cyl, theta, force))
+
+    def _calc_pressures(self, context, output: BasicVector):
+        output.SetFromVector(self._pressures_pa(context))
+
+    def _calc_piston(self, context, output: BasicVector):
+        _, x, x_dot = self._piston_state(context)
+        output.SetFromVector([x, x_dot])
+
+    def _calc_force(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._force(context)[1])
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        openings = self.get_input_port(0).Eval(context)
+        _, x, x_dot = self._piston_state(context)
+        p_a, p_b = self._pressures_pa(context)
+        q_a, q_b = physics.valve_flows(self._valve, self._cyl, openings, p_a, p_b)
+        dp_a, dp_b = physics.chamber_pressure_rates(self._cyl, q_a, q_b, x, x_dot, p_a, p_b)
+        derivatives.get_mutable_vector().SetFromVector([dp_a / PA_PER_MPA, dp_b / PA_PER_MPA])

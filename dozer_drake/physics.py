@@ -1,0 +1,247 @@
+"""The paper's equations (1)-(12) as pure numpy functions.
+
+These are the only place each equation is written. The Drake plant systems call them, and the
+NMPC's prediction model calls them too, so plant and model can differ only through their
+parameters. Every function accepts floats or numpy arrays (broadcasting), and takes no Drake
+types.
+
+Conventions: pressures in Pa, absolute; chamber A is the piston side, B the rod side; piston
+position x in [0, stroke] measured from full retraction; positive cylinder force extends the
+cylinder, which lowers the blade (theta1 decreases).
+
+Decisions at the physical limits (the paper does not model them):
+- Cavitation: a make-up check valve feeds return oil into a chamber below the return pressure,
+  and a chamber at or below zero absolute pressure cannot fall further (its pressure rate is
+  clipped to >= 0 there: the fluid vaporises instead).
+- Over-pressure: a port relief valve opens to tank above the relief setting.
+- End of stroke: the chamber volumes use the piston position clipped to the stroke, and a stiff
+  one-sided spring-damper end stop acts on the piston beyond 0 or x_max.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dozer_drake.parameters import (
+    GRAVITY_M_S2,
+    ArmParams,
+    CylinderParams,
+    OpeningTable,
+    ValveParams,
+)
+
+# ---------------------------------------------------------------------------------------------
+# Valve: eq. (4) and Fig. 3.
+
+
+def spool_acceleration(valve: ValveParams, x_v, x_v_dot, u):
+    """Eq. (4): second-order spool dynamics driven by the command u."""
+    wn, xi = valve.natural_frequency_rad_s, valve.damping_ratio
+    return -2.0 * xi * wn * x_v_dot - wn**2 * x_v + wn**2 * u
+
+
+def table_opening(table: OpeningTable, s):
+    """Relative opening of one path at spool travel s in its opening direction (Fig. 3).
+
+    Linear interpolation between breakpoints, zero for s <= 0, held beyond full stroke.
+    """
+    return np.interp(s, table.spool_position, table.opening, left=0.0)
+
+
+def path_openings(valve: ValveParams, x_v):
+    """Openings [eps_PA, eps_PB, eps_AT, eps_BT] of the four flow paths at spool position x_v.
+
+    P->A and B->T open for x_v > 0 (cylinder extends, blade down); P->B and A->T for x_v < 0.
+    """
+    return np.array([
+        table_opening(valve.table_pa, x_v),
+        table_opening(valve.table_pb, -x_v),
+        table_opening(valve.table_at, -x_v),
+        table_opening(valve.table_bt, x_v),
+    ])
+
+
+# ---------------------------------------------------------------------------------------------
+# Orifice flows: eqs. (5)-(8).
+
+
+def signed_sqrt(dp, transition_pa=0.0):
+    """v(dp) of eq. (8): sign(dp) sqrt(|dp|), with a laminar transition.
+
+    v = dp / (dp^2 + p_t^2)^(1/4) equals sign(dp) sqrt(|dp|) for |dp| >> p_t and is linear
+    (laminar) for |dp| << p_t. Real orifices do turn laminar at small pressure drops, and the
+    exact root's infinite slope at dp = 0 makes the pressure equations infinitely stiff when a
+    chamber reaches the supply or return pressure. transition_pa = 0 gives the exact eq. (8).
+    """
+    if np.all(transition_pa == 0.0):
+        return np.sign(dp) * np.sqrt(np.abs(dp))
+    return dp / np.sqrt(np.sqrt(dp * dp + transition_pa * transition_pa))
+
+
+def orifice_flow(flow_coefficient, opening, dp, transition_pa=0.0):
+    """Orifice flow K_v eps v(dp) through one path, positive from high to low side."""
+    return flow_coefficient * opening * signed_sqrt(dp, transition_pa)
+
+
+def valve_flows(valve: ValveParams, cylinder: CylinderParams, openings, p_a, p_b):
+    """Eqs. (5)-(6): total valve flows [Q_a, Q_b] into chambers A and B of all cylinders (m^3/s).
+
+    With separate tables per path this generalises the paper's single signed opening eps:
+    Q_a = K_v (eps_PA v(p_s - p_a) - eps_AT v(p_a - p_r)), and likewise for B.
+    """
+    kv, pt = valve.flow_coefficient_m3_s_sqrt_pa, valve.laminar_transition_pa
+    ps, pr = cylinder.supply_pressure_pa, cylinder.return_pressure_pa
+    eps_pa, eps_pb, eps_at, eps_bt = openings
+    q_a = orifice_flow(kv, eps_pa, ps - p_a, pt) - orifice_flow(kv, eps_at, p_a - pr, pt)
+    q_b = orifice_flow(kv, eps_pb, ps - p_b, pt) - orifice_flow(kv, eps_bt, p_b - pr, pt)
+    return q_a, q_b
+
+
+def limit_valve_flow(cylinder: CylinderParams, p):
+    """Flow into one chamber through its make-up check valve and its port relief valve (m^3/s)."""
+    makeup = cylinder.makeup_conductance_m3_s_pa * np.maximum(cylinder.return_pressure_pa - p, 0.0)
+    relief = cylinder.relief_conductance_m3_s_pa * np.maximum(p - cylinder.relief_pressure_pa, 0.0)
+    return makeup - relief
+
+
+# ---------------------------------------------------------------------------------------------
+# Chambers and cylinder: eqs. (9)-(12).
+
+
+def chamber_volumes(cylinder: CylinderParams, x):
+    """Oil volumes [V_a, V_b] of one cylinder at piston position x, dead volumes included."""
+    x_in = np.clip(x, 0.0, cylinder.stroke_m)
+    v_a = cylinder.area_a_m2 * x_in + cylinder.dead_volume_a_m3
+    v_b = cylinder.area_b_m2 * (cylinder.stroke_m - x_in) + cylinder.dead_volume_b_m3
+    return v_a, v_b
+
+
+def chamber_pressure_rates(cylinder: CylinderParams, q_a, q_b, x, x_dot, p_a, p_b):
+    """Eqs. (9)-(10) with dead volumes: [dp_a/dt, dp_b/dt] in Pa/s for one cylinder.
+
+    q_a, q_b are the total valve flows; each of the `count` cylinders receives its share.
+    Make-up and relief valves act per chamber; at zero absolute pressure a chamber cannot fall
+    further (cavitation).
+    """
+    n = cylinder.count
+    v_a, v_b = chamber_volumes(cylinder, x)
+    beta = cylinder.bulk_modulus_pa
+    dp_a = beta / v_a * (q_a / n + limit_valve_flow(cylinder, p_a) - cylinder.area_a_m2 * x_dot)
+    dp_b = beta / v_b * (q_b / n + limit_valve_flow(cylinder, p_b) + cylinder.area_b_m2 * x_dot)
+    dp_a = np.where((p_a <= 0.0) & (dp_a < 0.0), 0.0, dp_a)
+    dp_b = np.where((p_b <= 0.0) & (dp_b < 0.0), 0.0, dp_b)
+    return dp_a, dp_b
+
+
+def stribeck_friction(cylinder: CylinderParams, x_dot, regularization_m_s=None):
+    """Eq. (12): Stribeck + viscous friction force of one cylinder opposing x_dot (N).
+
+    sign(x_dot) is replaced by tanh(x_dot / regularization_m_s); pass 0 for the exact sign.
+    By default the plant's stick band `friction_regularization_m_s` is used.
+    """
+    c = cylinder
+    reg = c.friction_regularization_m_s if regularization_m_s is None else regularization_m_s
+    direction = np.sign(x_dot) if reg == 0 else np.tanh(x_dot / reg)
+    stribeck = c.coulomb_friction_n + (c.static_friction_n - c.coulomb_friction_n) * np.exp(
+        -((x_dot / c.stribeck_velocity_m_s) ** 2)
+    )
+    return direction * stribeck + c.viscous_friction_n_s_m * x_dot
+
+
+def end_stop_force(cylinder: CylinderParams, x, x_dot):
+    """Force of the mechanical end stops on the piston (N, positive extends): zero inside the
+    stroke, a stiff one-sided spring-damper beyond either end."""
+    c = cylinder
+    below = np.minimum(x, 0.0)  # <= 0 when pushed past full retraction
+    above = np.maximum(x - c.stroke_m, 0.0)  # >= 0 when pushed past full extension
+    spring = -c.end_stop_stiffness_n_m * (below + above)
+    damper = -c.end_stop_damping_n_s_m * x_dot * ((below < 0.0) | (above > 0.0))
+    return spring + damper
+
+
+def cylinder_force(cylinder: CylinderParams, p_a, p_b, x, x_dot, regularization_m_s=None):
+    """Eq. (11) plus end stops: net force of one cylinder along its axis (N, positive extends)."""
+    return (
+        p_a * cylinder.area_a_m2
+        - p_b * cylinder.area_b_m2
+        - stribeck_friction(cylinder, x_dot, regularization_m_s)
+        + end_stop_force(cylinder, x, x_dot)
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Lift geometry: eqs. (2)-(3).
+
+
+def cylinder_length(arm: ArmParams, theta1):
+    """Eq. (3): pin-to-pin cylinder length at joint angle theta1 (law of cosines)."""
+    gamma = arm.beta1_rad - theta1
+    return np.sqrt(arm.l11_m**2 + arm.l12_m**2 - 2.0 * arm.l11_m * arm.l12_m * np.cos(gamma))
+
+
+def moment_arm(arm: ArmParams, theta1):
+    """d z_cyl / d theta1 (m/rad), the Jacobian of eq. (2), so that tau = J F by virtual work.
+
+    Eq. (2) as printed has +2 L11 L12 cos under the root, which contradicts eq. (3); this is the
+    exact derivative of eq. (3). It is negative: extending the cylinder lowers the blade.
+    """
+    gamma = arm.beta1_rad - theta1
+    return -arm.l11_m * arm.l12_m * np.sin(gamma) / cylinder_length(arm, theta1)
+
+
+def piston_position(arm: ArmParams, cylinder: CylinderParams, theta1):
+    """Piston position x from full retraction (m) at joint angle theta1."""
+    return cylinder_length(arm, theta1) - cylinder.closed_length_m
+
+
+def joint_angle_at_piston(arm: ArmParams, cylinder: CylinderParams, x):
+    """Inverse of `piston_position`: the joint angle at piston position x (rad)."""
+    z = cylinder.closed_length_m + np.asarray(x)
+    cos_gamma = (arm.l11_m**2 + arm.l12_m**2 - z**2) / (2.0 * arm.l11_m * arm.l12_m)
+    return arm.beta1_rad - np.arccos(cos_gamma)
+
+
+def joint_range(arm: ArmParams, cylinder: CylinderParams):
+    """[lowest, highest] theta1 allowed by the stroke (full extension, full retraction)."""
+    return (
+        float(joint_angle_at_piston(arm, cylinder, cylinder.stroke_m)),
+        float(joint_angle_at_piston(arm, cylinder, 0.0)),
+    )
+
+
+def joint_torque(arm: ArmParams, cylinder: CylinderParams, theta1, force_per_cylinder):
+    """tau = J(theta1) F summed over the cylinders (N m)."""
+    return cylinder.count * moment_arm(arm, theta1) * force_per_cylinder
+
+
+# ---------------------------------------------------------------------------------------------
+# Arm: eq. (1).
+
+
+def gravity_torque(arm: ArmParams, theta1, body_pitch=0.0):
+    """Gravity torque on joint 1 (N m); eq. (1)'s -m g d cos(theta1), with the body pitch added
+    to the arm's world angle."""
+    return -arm.mass_kg * GRAVITY_M_S2 * arm.com_distance_m * np.cos(theta1 + body_pitch)
+
+
+def joint_acceleration(arm: ArmParams, tau, theta1, tau_ext=0.0):
+    """Eq. (1) for a still, level body: theta1_ddot = (tau - m g d cos(theta1) - tau_ext) / J_b."""
+    return (tau + gravity_torque(arm, theta1) - tau_ext) / arm.inertia_about_joint_kg_m2
+
+
+def holding_pressures(arm: ArmParams, cylinder: CylinderParams, theta1, p_a, body_pitch=0.0):
+    """Chamber pressures [p_a, p_b] that hold the arm still at theta1 with the given p_a (Pa):
+    the hydraulic torque balances gravity with zero friction (at rest)."""
+    force = -gravity_torque(arm, theta1, body_pitch) / (cylinder.count * moment_arm(arm, theta1))
+    p_b = (p_a * cylinder.area_a_m2 - force) / cylinder.area_b_m2
+    return p_a, p_b
+
+
+def hydraulic_stiffness(arm: ArmParams, cylinder: CylinderParams, theta1):
+    """Joint stiffness of the oil columns with the valve closed (N m/rad):
+    count * J^2 * beta (A_a^2 / V_a + A_b^2 / V_b)."""
+    v_a, v_b = chamber_volumes(cylinder, piston_position(arm, cylinder, theta1))
+    k_piston = cylinder.bulk_modulus_pa * (
+        cylinder.area_a_m2**2 / v_a + cylinder.area_b_m2**2 / v_b
+    )
+    return cylinder.count * moment_arm(arm, theta1) ** 2 * k_piston

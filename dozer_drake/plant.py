@@ -1,0 +1,184 @@
+"""The dozer MultibodyPlant and the small systems that connect it to hydraulics and loads.
+
+The body's motion is prescribed by the scenario while the arm is simulated dynamically: the body
+joints (prismatic x, prismatic z, revolute pitch) receive the generalized forces that produce the
+prescribed accelerations given everything else acting on the plant (computed torque through the
+mass matrix), so the body's inertial coupling reaches the arm exactly. A continuous plant was
+chosen over a discrete SAP plant with stiff PD actuators: it follows the prescribed motion to
+integrator accuracy (about 1e-7 m) with no one-step lag, and needs no contact solver (the model
+has no contact).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import numpy as np
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+
+from dozer_drake.parameters import ArmParams
+
+BODY_JOINTS = ("body_x", "body_z", "body_pitch")
+ARM_JOINT = "joint1"
+EDGE_FRAME = "blade_edge"
+ARM_BODY = "blade_arm"
+
+
+def default_model_file() -> str:
+    return str(resources.files("dozer_drake") / "models" / "dozer.sdf")
+
+
+def add_dozer_plant(builder: DiagramBuilder, model_file: str | None = None):
+    """Adds a continuous MultibodyPlant (with its SceneGraph) holding the dozer model."""
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    Parser(plant).AddModels(model_file or default_model_file())
+    plant.Finalize()
+    plant.set_name("plant")
+    return plant, scene_graph
+
+
+def velocity_indices(plant: MultibodyPlant) -> tuple[list[int], int]:
+    """Velocity indices of the body joints (x, z, pitch) and of joint 1."""
+    body = [plant.GetJointByName(name).velocity_start() for name in BODY_JOINTS]
+    return body, plant.GetJointByName(ARM_JOINT).velocity_start()
+
+
+def position_indices(plant: MultibodyPlant) -> tuple[list[int], int]:
+    """Position indices of the body joints (x, z, pitch) and of joint 1."""
+    body = [plant.GetJointByName(name).position_start() for name in BODY_JOINTS]
+    return body, plant.GetJointByName(ARM_JOINT).position_start()
+
+
+def check_plant_matches(plant: MultibodyPlant, arm: ArmParams, tol: float = 1e-9) -> None:
+    """Raises ValueError naming the ArmParams field that the model file contradicts."""
+    context = plant.CreateDefaultContext()
+    arm_body = plant.GetBodyByName(ARM_BODY)
+    joint = plant.GetJointByName(ARM_JOINT)
+    inertia = arm_body.CalcSpatialInertiaInBodyFrame(context)
+    com = inertia.get_com()
+    iyy_about_joint = inertia.CalcRotationalInertia().get_moments()[1]
+    edge = plant.GetFrameByName(EDGE_FRAME).GetFixedPoseInBodyFrame().translation()
+    joint_in_body = joint.frame_on_parent().GetFixedPoseInBodyFrame().translation()
+    checks = [
+        ("mass_kg", inertia.get_mass(), arm.mass_kg),
+        ("com_distance_m", com[0], arm.com_distance_m),
+        ("com_distance_m (com must lie on the arm frame's x axis)", abs(com[2]), 0.0),
+        ("inertia_about_joint_kg_m2", iyy_about_joint, arm.inertia_about_joint_kg_m2),
+        ("edge_position_in_arm_m[0]", edge[0], arm.edge_position_in_arm_m[0]),
+        ("edge_position_in_arm_m[1]", edge[2], arm.edge_position_in_arm_m[1]),
+        ("joint_position_in_body_m[0]", joint_in_body[0], arm.joint_position_in_body_m[0]),
+        ("joint_position_in_body_m[1]", joint_in_body[2], arm.joint_position_in_body_m[1]),
+    ]
+    for name, in_model, in_params in checks:
+        if abs(in_model - in_params) > tol * max(1.0, abs(in_params)):
+            raise ValueError(
+                f"ArmParams.{name} = {in_params} but the model file has {in_model}: "
+                "edit the parameters or the model file so that they agree")
+
+
+class _PlantStateUser(LeafSystem):
+    """Base for systems that evaluate the plant's kinematics or dynamics at its current state."""
+
+    def __init__(self, plant: MultibodyPlant):
+        super().__init__()
+        self._plant = plant
+        self._plant_context = plant.CreateDefaultContext()
+        self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+
+    def _update_plant_context(self, context):
+        self._plant.SetPositionsAndVelocities(
+            self._plant_context, self.GetInputPort("plant_state").Eval(context))
+        return self._plant_context
+
+
+class BladeEdgeSensor(_PlantStateUser):
+    """World position of the blade's cutting edge frame.
+
+    Input ports:
+      plant_state: the plant's [q, v].
+    Output ports:
+      edge_position: [x, z] of the blade_edge frame in the world (m).
+    """
+
+    def __init__(self, plant: MultibodyPlant):
+        super().__init__(plant)
+        self._edge = plant.GetFrameByName(EDGE_FRAME)
+        self.DeclareVectorOutputPort("edge_position", 2, self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        p = self._edge.CalcPoseInWorld(self._update_plant_context(context)).translation()
+        output.SetFromVector([p[0], p[2]])
+
+
+class EdgeForceToGeneralized(_PlantStateUser):
+    """Maps a force on the blade's cutting edge into the plant's generalized forces (J^T F).
+
+    Input ports:
+      plant_state: the plant's [q, v].
+      edge_force: [f_x, f_z] world-frame force on the cutting edge (N); [0, -20e3] is the
+        paper's 20 kN pulling the blade down.
+    Output ports:
+      generalized_force: the plant's generalized forces (N and N m, one per velocity).
+    """
+
+    def __init__(self, plant: MultibodyPlant):
+        super().__init__(plant)
+        self._edge = plant.GetFrameByName(EDGE_FRAME)
+        self.DeclareVectorInputPort("edge_force", 2)
+        self.DeclareVectorOutputPort("generalized_force", plant.num_velocities(), self._calc)
+
+    def _calc(self, context, output: BasicVector):
+        plant_context = self._update_plant_context(context)
+        jacobian = self._plant.CalcJacobianTranslationalVelocity(
+            plant_context, JacobianWrtVariable.kV, self._edge, np.zeros(3),
+            self._plant.world_frame(), self._plant.world_frame())
+        f_x, f_z = self.GetInputPort("edge_force").Eval(context)
+        output.SetFromVector(jacobian.T @ np.array([f_x, 0.0, f_z]))
+
+
+class PrescribedBodyMotion(_PlantStateUser):
+    """Generalized forces on the body joints that make the plant's body follow a prescribed motion.
+
+    Computed torque through the plant's mass matrix M, bias term C and gravity g: with the applied
+    forces tau (hydraulics, loads) known, the body acceleration a_b is set to the desired one plus
+    a PD correction of the integration drift, the arm's acceleration follows from its own row of
+    M vdot + C = g + tau + [tau_b; 0], and tau_b from the body rows.
+
+    Input ports:
+      plant_state: the plant's [q, v].
+      desired_pose, desired_velocity, desired_acceleration: the body's [x, z, pitch] and their
+        rates (m, rad; from BodyMotionSource).
+      applied_force: every other generalized force on the plant (N, N m).
+    Output ports:
+      generalized_force: forces on the body joints, zero on joint 1 (N, N m).
+    """
+
+    def __init__(self, plant: MultibodyPlant, correction_frequency_rad_s: float = 30.0):
+        super().__init__(plant)
+        for name in ("desired_pose", "desired_velocity", "desired_acceleration"):
+            self.DeclareVectorInputPort(name, 3)
+        self.DeclareVectorInputPort("applied_force", plant.num_velocities())
+        self.DeclareVectorOutputPort("generalized_force", plant.num_velocities(), self._calc)
+        self._body_v, self._arm_v = velocity_indices(plant)
+        self._body_q, _ = position_indices(plant)
+        self._kp = correction_frequency_rad_s**2
+        self._kd = 2.0 * correction_frequency_rad_s
+
+    def _calc(self, context, output: BasicVector):
+        plant, plant_context = self._plant, self._update_plant_context(context)
+        q, v = plant.GetPositions(plant_context), plant.GetVelocities(plant_context)
+        b, a = self._body_v, self._arm_v
+        a_body = (self.GetInputPort("desired_acceleration").Eval(context)
+                  + self._kp * (self.GetInputPort("desired_pose").Eval(context) - q[self._body_q])
+                  + self._kd * (self.GetInputPort("desired_velocity").Eval(context) - v[b]))
+        mass = plant.CalcMassMatrix(plant_context)
+        rhs = (plant.CalcGravityGeneralizedForces(plant_context)
+               + self.GetInputPort("applied_force").Eval(context)
+               - plant.CalcBiasTerm(plant_context))
+        arm_acceleration = (rhs[a] - mass[a, b] @ a_body) / mass[a, a]
+        forces = np.zeros(plant.num_velocities())
+        forces[b] = mass[np.ix_(b, b)] @ a_body + mass[b, a] * arm_acceleration - rhs[b]
+        output.SetFromVector(forces)

@@ -1,0 +1,45 @@
+"""SpoolValve: the lift valve's spool dynamics (paper eq. 4) and its four path openings (Fig. 3)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from dozer_drake import physics
+from dozer_drake.parameters import ValveParams
+
+
+class SpoolValve(LeafSystem):
+    """Second-order spool position dynamics driven by the valve command.
+
+    Input ports:
+      command: valve command u (normalised, 1). Saturated to [-1, 1] like the valve driver does;
+        a non-finite command raises, so that a NaN can never move the spool.
+    Output ports:
+      spool: spool position x_v (normalised) and rate x_v_dot (1/s).
+      opening: relative openings [eps_PA, eps_PB, eps_AT, eps_BT] in [0, 1].
+    Continuous state: [x_v, x_v_dot], default zero (valve centred).
+    """
+
+    def __init__(self, params: ValveParams):
+        super().__init__()
+        self._params = params
+        self.DeclareVectorInputPort("command", 1)
+        state_index = self.DeclareContinuousState(1, 1, 0)
+        self.DeclareStateOutputPort("spool", state_index)
+        self.DeclareVectorOutputPort(
+            "opening", 4, self._calc_opening, prerequisites_of_calc={self.xc_ticket()}
+        )
+
+    def _calc_opening(self, context, output: BasicVector):
+        x_v = context.get_continuous_state_vector().GetAtIndex(0)
+        output.SetFromVector(physics.path_openings(self._params, x_v))
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        u = self.get_input_port(0).Eval(context)[0]
+        if not np.isfinite(u):
+            raise RuntimeError(f"SpoolValve: non-finite valve command {u} at t={context.get_time()}")
+        x_v, x_v_dot = context.get_continuous_state_vector().CopyToVector()
+        u = min(max(u, -1.0), 1.0)
+        x_v_ddot = physics.spool_acceleration(self._params, x_v, x_v_dot, u)
+        derivatives.get_mutable_vector().SetFromVector([x_v_dot, x_v_ddot])
