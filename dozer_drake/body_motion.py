@@ -16,7 +16,8 @@ def body_pose_trajectory(times_s, x_m, z_m, pitch_rad) -> PiecewisePolynomial:
         return PiecewisePolynomial(values[:, :1])
     if times.size == 2:
         return PiecewisePolynomial.CubicHermite(times, values, np.zeros_like(values))
-    return PiecewisePolynomial.CubicWithContinuousSecondDerivatives(times, values, True)
+    rest = np.zeros((values.shape[0], 1))
+    return PiecewisePolynomial.CubicWithContinuousSecondDerivatives(times, values, rest, rest)
 
 
 class BodyMotionSource(LeafSystem):

@@ -5,12 +5,20 @@ from __future__ import annotations
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain, TrajectorySource
+from pydrake.systems.primitives import (
+    Adder,
+    ConstantVectorSource,
+    LogVectorOutput,
+    MatrixGain,
+    Multiplexer,
+    TrajectorySource,
+)
 from pydrake.trajectories import PiecewisePolynomial
 
 from dozer_drake import physics
 from dozer_drake.body_motion import BodyMotionSource, body_pose_trajectory
 from dozer_drake.hydraulics import CylinderHydraulics
+from dozer_drake.nmpc import NmpcController
 from dozer_drake.plant import (
     BladeEdgeSensor,
     EdgeForceToGeneralized,
@@ -20,6 +28,7 @@ from dozer_drake.plant import (
     position_indices,
     velocity_indices,
 )
+from dozer_drake.previewer import DesiredElevation, ReferencePreviewer
 from dozer_drake.scenario import EdgeLoad, Scenario, TestLaw
 from dozer_drake.test_law import JointPdValveLaw
 from dozer_drake.valve import SpoolValve
@@ -33,8 +42,18 @@ LOGGED_OUTPUTS = {
     "command": ("controller", "command"),
     "body_pose": ("body_pose", "y0"),
     "edge_position": ("edge_sensor", "edge_position"),
-    "joint_reference": ("joint_reference", "y0"),
+    "edge_force": ("edge_load", "y0"),
 }
+CONTROLLER_LOGGED_OUTPUTS = {
+    "test_law": {"joint_reference": ("joint_reference", "y0")},
+    "nmpc": {"reference_now": ("previewer", "reference_now"),
+             "preview": ("previewer", "preview")},
+}
+
+
+def logged_outputs(scenario: Scenario) -> dict[str, tuple[str, str]]:
+    """Every signal the diagram of this scenario logs."""
+    return LOGGED_OUTPUTS | CONTROLLER_LOGGED_OUTPUTS[scenario.controller]
 
 
 def _selector(rows: list[int], size: int) -> np.ndarray:
@@ -70,8 +89,9 @@ def joint_reference_trajectory(law: TestLaw) -> PiecewisePolynomial:
 
 def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:
     """Builds the dozer diagram: body-motion source, plant with prescribed body motion, valve,
-    cylinder hydraulics, edge load, the PD test law and loggers of every signal in
-    LOGGED_OUTPUTS. With a Meshcat, a MeshcatVisualizer shows it live."""
+    cylinder hydraulics, edge load, the controller (the NMPC with its previewer, or the PD test
+    law) and loggers of every signal in `logged_outputs(scenario)`. With a Meshcat, a
+    MeshcatVisualizer shows it live."""
     params = scenario.plant
     builder = DiagramBuilder()
     plant, scene_graph = add_dozer_plant(builder)
@@ -118,16 +138,19 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     builder.Connect(body_driver.GetOutputPort("generalized_force"), total.get_input_port(1))
     builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
 
-    law = scenario.test_law
-    reference = add(TrajectorySource(joint_reference_trajectory(law), output_derivative_order=1),
-                    "joint_reference")
-    controller = add(JointPdValveLaw(law.kp_per_rad, law.kd_s_per_rad), "controller")
-    builder.Connect(joint_state.get_output_port(), controller.GetInputPort("joint_state"))
-    builder.Connect(reference.get_output_port(), controller.GetInputPort("joint_reference"))
+    if scenario.controller == "nmpc":
+        controller = _add_nmpc(builder, scenario, body_motion, joint_state, hydraulics, valve)
+    else:
+        law = scenario.test_law
+        reference = add(TrajectorySource(joint_reference_trajectory(law),
+                                         output_derivative_order=1), "joint_reference")
+        controller = add(JointPdValveLaw(law.kp_per_rad, law.kd_s_per_rad), "controller")
+        builder.Connect(joint_state.get_output_port(), controller.GetInputPort("joint_state"))
+        builder.Connect(reference.get_output_port(), controller.GetInputPort("joint_reference"))
     builder.Connect(controller.GetOutputPort("command"), valve.GetInputPort("command"))
 
     systems = {s.get_name(): s for s in builder.GetSystems()}
-    for log_name, (system_name, port_name) in LOGGED_OUTPUTS.items():
+    for log_name, (system_name, port_name) in logged_outputs(scenario).items():
         logger = LogVectorOutput(systems[system_name].GetOutputPort(port_name), builder,
                                  scenario.log_period_s)
         logger.set_name(f"log_{log_name}")
@@ -138,6 +161,35 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     diagram = builder.Build()
     diagram.set_name(f"dozer_{scenario.name}")
     return diagram
+
+
+def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, joint_state,
+              hydraulics, valve):
+    """The paper's controller (Fig. 4): previewer -> NMPC, fed the measured state (eq. 14)."""
+    settings = scenario.nmpc
+    reference = scenario.reference
+    desired = DesiredElevation(reference.domain, reference.at, reference.elevation_m)
+    previewer = builder.AddSystem(ReferencePreviewer(
+        scenario.model.arm, desired, settings.sample_time_s, settings.prediction_horizon,
+        settings.ik_iterations))
+    previewer.set_name("previewer")
+    joint_range = physics.joint_range(scenario.model.arm, scenario.model.cylinder)
+    controller = builder.AddSystem(NmpcController(scenario.model, settings, joint_range))
+    controller.set_name("controller")
+    state = builder.AddSystem(Multiplexer([2, 2, 2]))
+    state.set_name("measured_state")
+    tau_ext = builder.AddSystem(ConstantVectorSource([0.0]))
+    tau_ext.set_name("tau_ext_zero")
+    builder.Connect(body_motion.GetOutputPort("pose"), previewer.GetInputPort("body_pose"))
+    builder.Connect(body_motion.GetOutputPort("velocity"), previewer.GetInputPort("body_velocity"))
+    builder.Connect(joint_state.get_output_port(), previewer.GetInputPort("joint_state"))
+    builder.Connect(joint_state.get_output_port(), state.get_input_port(0))
+    builder.Connect(hydraulics.GetOutputPort("pressures"), state.get_input_port(1))
+    builder.Connect(valve.GetOutputPort("spool"), state.get_input_port(2))
+    builder.Connect(state.get_output_port(), controller.GetInputPort("state"))
+    builder.Connect(previewer.GetOutputPort("preview"), controller.GetInputPort("reference"))
+    builder.Connect(tau_ext.get_output_port(), controller.GetInputPort("tau_ext"))
+    return controller
 
 
 def set_initial_state(diagram: Diagram, context: Context, scenario: Scenario) -> None:

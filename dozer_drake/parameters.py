@@ -38,7 +38,8 @@ def _positive(obj, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
         _require(
-            isinstance(value, (int, float)) and math.isfinite(value) and value > 0,
+            isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0,
             f"{type(obj).__name__}.{name}",
             "a finite value > 0",
             value,
@@ -49,7 +50,8 @@ def _non_negative(obj, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
         _require(
-            isinstance(value, (int, float)) and math.isfinite(value) and value >= 0,
+            isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value >= 0,
             f"{type(obj).__name__}.{name}",
             "a finite value >= 0",
             value,
@@ -89,6 +91,8 @@ class OpeningTable:
                  "a monotone non-decreasing table", self.opening)
         _require(e[0] == 0.0 and bool(np.all((e >= 0) & (e <= 1))), f"{name}.opening",
                  "values in [0, 1] starting at 0", self.opening)
+        _require(e[-1] > 0.0, f"{name}.opening", "a path that opens (last value > 0)",
+                 self.opening)
 
     def deadband(self) -> float:
         """Spool travel before the path starts to open."""

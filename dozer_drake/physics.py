@@ -16,6 +16,12 @@ Decisions at the physical limits (the paper does not model them):
 - Over-pressure: a port relief valve opens to tank above the relief setting.
 - End of stroke: the chamber volumes use the piston position clipped to the stroke, and a stiff
   one-sided spring-damper end stop acts on the piston beyond 0 or x_max.
+
+The functions are complex-step safe: every comparison looks at real parts, and every kink is a
+selection (`np.where`), so the NMPC can differentiate them exactly by evaluating them at complex
+arguments (the imaginary part carries the derivative, see `dozer_drake.prediction`). The few
+non-analytic exact forms (a table's linear interpolation, sign(dp), sign(x_dot)) have smooth
+variants selected by a parameter, for the prediction model only.
 """
 
 from __future__ import annotations
@@ -30,6 +36,22 @@ from dozer_drake.parameters import (
     ValveParams,
 )
 
+
+def _positive_part(a):
+    """max(a, 0), complex-step safe."""
+    return np.where(np.real(a) > 0.0, a, 0.0)
+
+
+def _negative_part(a):
+    """min(a, 0), complex-step safe."""
+    return np.where(np.real(a) < 0.0, a, 0.0)
+
+
+def _softplus(a):
+    """log(1 + e^a) without overflow, analytic (complex-step safe)."""
+    return np.where(np.real(a) > 30.0, a, np.log1p(np.exp(np.where(np.real(a) > 30.0, 0.0, a))))
+
+
 # ---------------------------------------------------------------------------------------------
 # Valve: eq. (4) and Fig. 3.
 
@@ -40,25 +62,65 @@ def spool_acceleration(valve: ValveParams, x_v, x_v_dot, u):
     return -2.0 * xi * wn * x_v_dot - wn**2 * x_v + wn**2 * u
 
 
-def table_opening(table: OpeningTable, s):
+def table_opening(table: OpeningTable, s, smoothing=0.0):
     """Relative opening of one path at spool travel s in its opening direction (Fig. 3).
 
-    Linear interpolation between breakpoints, zero for s <= 0, held beyond full stroke.
+    Linear interpolation between breakpoints, zero for s <= 0, held beyond full stroke. With
+    smoothing > 0 every corner of the interpolant is rounded over that width of spool travel
+    (see `smooth_opening`), for the prediction model.
     """
-    return np.interp(s, table.spool_position, table.opening, left=0.0)
+    if smoothing == 0.0:
+        return np.interp(np.real(s), table.spool_position, table.opening, left=0.0)
+    return smooth_opening(opening_corners(table), s, smoothing)
 
 
-def path_openings(valve: ValveParams, x_v):
+def opening_corners(table: OpeningTable):
+    """The table as corners: breakpoints s_i and slope changes c_i, so that the interpolant is
+    sum_i c_i max(s - s_i, 0) (the table starts at zero opening)."""
+    knots = np.asarray(table.spool_position, dtype=float)
+    slopes = np.diff(table.opening) / np.diff(knots)
+    return knots, np.diff(np.concatenate([[0.0], slopes, [0.0]]))
+
+
+def smooth_opening(corners, s, smoothing):
+    """The table with each ramp max(s - s_i, 0) replaced by w softplus((s - s_i) / w): analytic,
+    equal to the table away from its corners, with a small non-zero slope in the deadband.
+    corners may stack several tables (leading axis), matched by the leading axis of s."""
+    knots, slope_changes = corners
+    s = np.asarray(s)[..., None]
+    return np.sum(slope_changes * smoothing * _softplus((s - knots) / smoothing), axis=-1)
+
+
+def path_openings(valve: ValveParams, x_v, smoothing=0.0, corners=None):
     """Openings [eps_PA, eps_PB, eps_AT, eps_BT] of the four flow paths at spool position x_v.
 
     P->A and B->T open for x_v > 0 (cylinder extends, blade down); P->B and A->T for x_v < 0.
+    `corners` may carry `valve_corners(valve)` precomputed, for speed when smoothing > 0.
     """
+    if smoothing > 0.0:
+        knots, changes = valve_corners(valve) if corners is None else corners
+        shape = (4,) + (1,) * np.ndim(x_v)
+        stacked = (knots.reshape(shape + knots.shape[-1:]),
+                   changes.reshape(shape + changes.shape[-1:]))
+        return smooth_opening(stacked, np.array([1.0, -1.0, -1.0, 1.0]).reshape(shape) * x_v,
+                              smoothing)
     return np.array([
-        table_opening(valve.table_pa, x_v),
-        table_opening(valve.table_pb, -x_v),
-        table_opening(valve.table_at, -x_v),
-        table_opening(valve.table_bt, x_v),
+        table_opening(valve.table_pa, x_v, smoothing),
+        table_opening(valve.table_pb, -x_v, smoothing),
+        table_opening(valve.table_at, -x_v, smoothing),
+        table_opening(valve.table_bt, x_v, smoothing),
     ])
+
+
+def valve_corners(valve: ValveParams):
+    """`opening_corners` of the four tables [PA, PB, AT, BT], padded to a common length and
+    stacked as (4 x K) so that `smooth_opening` evaluates all four at once."""
+    tables = [valve.table_pa, valve.table_pb, valve.table_at, valve.table_bt]
+    pairs = [opening_corners(t) for t in tables]
+    size = max(k.size for k, _ in pairs)
+    knots = np.array([np.pad(k, (0, size - k.size), constant_values=1.0) for k, _ in pairs])
+    changes = np.array([np.pad(c, (0, size - c.size)) for _, c in pairs])
+    return knots, changes
 
 
 # ---------------------------------------------------------------------------------------------
@@ -99,8 +161,8 @@ def valve_flows(valve: ValveParams, cylinder: CylinderParams, openings, p_a, p_b
 
 def limit_valve_flow(cylinder: CylinderParams, p):
     """Flow into one chamber through its make-up check valve and its port relief valve (m^3/s)."""
-    makeup = cylinder.makeup_conductance_m3_s_pa * np.maximum(cylinder.return_pressure_pa - p, 0.0)
-    relief = cylinder.relief_conductance_m3_s_pa * np.maximum(p - cylinder.relief_pressure_pa, 0.0)
+    makeup = cylinder.makeup_conductance_m3_s_pa * _positive_part(cylinder.return_pressure_pa - p)
+    relief = cylinder.relief_conductance_m3_s_pa * _positive_part(p - cylinder.relief_pressure_pa)
     return makeup - relief
 
 
@@ -110,7 +172,7 @@ def limit_valve_flow(cylinder: CylinderParams, p):
 
 def chamber_volumes(cylinder: CylinderParams, x):
     """Oil volumes [V_a, V_b] of one cylinder at piston position x, dead volumes included."""
-    x_in = np.clip(x, 0.0, cylinder.stroke_m)
+    x_in = x - _negative_part(x) - _positive_part(x - cylinder.stroke_m)  # clip to the stroke
     v_a = cylinder.area_a_m2 * x_in + cylinder.dead_volume_a_m3
     v_b = cylinder.area_b_m2 * (cylinder.stroke_m - x_in) + cylinder.dead_volume_b_m3
     return v_a, v_b
@@ -128,8 +190,8 @@ def chamber_pressure_rates(cylinder: CylinderParams, q_a, q_b, x, x_dot, p_a, p_
     beta = cylinder.bulk_modulus_pa
     dp_a = beta / v_a * (q_a / n + limit_valve_flow(cylinder, p_a) - cylinder.area_a_m2 * x_dot)
     dp_b = beta / v_b * (q_b / n + limit_valve_flow(cylinder, p_b) + cylinder.area_b_m2 * x_dot)
-    dp_a = np.where((p_a <= 0.0) & (dp_a < 0.0), 0.0, dp_a)
-    dp_b = np.where((p_b <= 0.0) & (dp_b < 0.0), 0.0, dp_b)
+    dp_a = np.where((np.real(p_a) <= 0.0) & (np.real(dp_a) < 0.0), 0.0, dp_a)
+    dp_b = np.where((np.real(p_b) <= 0.0) & (np.real(dp_b) < 0.0), 0.0, dp_b)
     return dp_a, dp_b
 
 
@@ -152,10 +214,11 @@ def end_stop_force(cylinder: CylinderParams, x, x_dot):
     """Force of the mechanical end stops on the piston (N, positive extends): zero inside the
     stroke, a stiff one-sided spring-damper beyond either end."""
     c = cylinder
-    below = np.minimum(x, 0.0)  # <= 0 when pushed past full retraction
-    above = np.maximum(x - c.stroke_m, 0.0)  # >= 0 when pushed past full extension
+    below = _negative_part(x)  # < 0 when pushed past full retraction
+    above = _positive_part(x - c.stroke_m)  # > 0 when pushed past full extension
     spring = -c.end_stop_stiffness_n_m * (below + above)
-    damper = -c.end_stop_damping_n_s_m * x_dot * ((below < 0.0) | (above > 0.0))
+    outside = (np.real(x) < 0.0) | (np.real(x) > c.stroke_m)
+    damper = -c.end_stop_damping_n_s_m * x_dot * outside
     return spring + damper
 
 
@@ -224,9 +287,10 @@ def gravity_torque(arm: ArmParams, theta1, body_pitch=0.0):
     return -arm.mass_kg * GRAVITY_M_S2 * arm.com_distance_m * np.cos(theta1 + body_pitch)
 
 
-def joint_acceleration(arm: ArmParams, tau, theta1, tau_ext=0.0):
-    """Eq. (1) for a still, level body: theta1_ddot = (tau - m g d cos(theta1) - tau_ext) / J_b."""
-    return (tau + gravity_torque(arm, theta1) - tau_ext) / arm.inertia_about_joint_kg_m2
+def joint_acceleration(arm: ArmParams, tau, theta1, tau_ext=0.0, body_pitch=0.0):
+    """Eq. (1) for a still body: theta1_ddot = (tau - m g d cos(theta1 + pitch) - tau_ext) / J_b
+    (the paper's level body is body_pitch = 0)."""
+    return (tau + gravity_torque(arm, theta1, body_pitch) - tau_ext) / arm.inertia_about_joint_kg_m2
 
 
 def holding_pressures(arm: ArmParams, cylinder: CylinderParams, theta1, p_a, body_pitch=0.0):

@@ -92,6 +92,86 @@ class TestLaw:
                  self.kd_s_per_rad)
 
 
+@dataclass
+class Reference:
+    """Desired world elevation of the blade's cutting edge (paper Sec. IV)."""
+
+    domain: str = "time"
+    """"time": elevation as a function of time (stationary vehicle); "space": as a function of
+    the edge's world x (mapped to time by the vehicle speed, eq. 16)."""
+    at: list[float] = field(default_factory=lambda: [0.0])
+    """Knot abscissas: times (s) in the time domain, world x (m) in the space domain."""
+    elevation_m: list[float] = field(default_factory=lambda: [0.03])
+    """Desired world elevation of the edge at each knot (m); a shape-preserving cubic joins them
+    and the end values hold beyond the knots."""
+
+    def __post_init__(self):
+        _require(self.domain in ("time", "space"), "Reference.domain", "'time' or 'space'",
+                 self.domain)
+        _check_knots("Reference", self.at, elevation_m=self.elevation_m)
+
+
+@dataclass
+class Nmpc:
+    """The NMPC of paper Sec. III and its previewer (Sec. IV). Defaults are the paper's."""
+
+    solver: str = "snopt"
+    """"snopt" or "ipopt"."""
+    sample_time_s: float = 0.04
+    """Ts, in [0.005, 0.5] s."""
+    prediction_horizon: int = 10
+    """Np, in [2, 100]."""
+    control_horizon: int = 5
+    """Nc, in [1, Np]."""
+    q_weight: float = 10.0
+    """Q of eq. (15) (1/rad^2)."""
+    q_growth: float = 2.0
+    """Q(k) = Q q_growth^(k-1) (the paper's 2^(k-1))."""
+    r_weight: float = 2.0e-4
+    """R of eq. (15), on input increments."""
+    w_weight: float = 50.0
+    """Terminal weight W of eq. (15) (1/rad^2)."""
+    substeps: int = 4
+    """RK4 substeps of the prediction model per Ts, in [1, 100]."""
+    friction_smoothing_m_s: float = 0.005
+    """Width of the tanh replacing sign() in the model's friction (m/s, > 0)."""
+    opening_smoothing: float = 0.02
+    """Spool travel over which the model's opening tables are rounded (> 0)."""
+    cost_scale: float = 1.0e3
+    """Constant factor on the cost (same minimiser; values near one for the tolerances)."""
+    max_iterations: int = 100
+    """Solver iteration limit per solve (SNOPT major iterations, IPOPT iterations)."""
+    optimality_tolerance: float = 1.0e-6
+    """SNOPT major optimality tolerance / IPOPT tol."""
+    ik_iterations: int = 0
+    """Refinements of the edge's world x in the space-domain preview (0: the paper's blade pose
+    held from the start of the horizon)."""
+
+    def __post_init__(self):
+        _require(self.solver in ("snopt", "ipopt"), "Nmpc.solver", "'snopt' or 'ipopt'",
+                 self.solver)
+        _require(0.005 <= self.sample_time_s <= 0.5, "Nmpc.sample_time_s", "[0.005, 0.5] s",
+                 self.sample_time_s)
+        _require(isinstance(self.prediction_horizon, int) and 2 <= self.prediction_horizon <= 100,
+                 "Nmpc.prediction_horizon", "an integer in [2, 100]", self.prediction_horizon)
+        _require(isinstance(self.control_horizon, int)
+                 and 1 <= self.control_horizon <= self.prediction_horizon,
+                 "Nmpc.control_horizon", f"an integer in [1, {self.prediction_horizon}]",
+                 self.control_horizon)
+        for name in ("q_weight", "r_weight", "w_weight"):
+            _require(getattr(self, name) >= 0, f"Nmpc.{name}", "a weight >= 0",
+                     getattr(self, name))
+        for name in ("q_growth", "friction_smoothing_m_s", "opening_smoothing", "cost_scale",
+                     "optimality_tolerance"):
+            _require(getattr(self, name) > 0, f"Nmpc.{name}", "a value > 0", getattr(self, name))
+        _require(isinstance(self.substeps, int) and 1 <= self.substeps <= 100, "Nmpc.substeps",
+                 "an integer in [1, 100]", self.substeps)
+        _require(isinstance(self.max_iterations, int) and self.max_iterations >= 1,
+                 "Nmpc.max_iterations", "an integer >= 1", self.max_iterations)
+        _require(isinstance(self.ik_iterations, int) and 0 <= self.ik_iterations <= 10,
+                 "Nmpc.ik_iterations", "an integer in [0, 10]", self.ik_iterations)
+
+
 def _default_simulator() -> SimulatorConfig:
     # RK3 with error control: implicit schemes are 5-20x slower here because their Jacobians
     # are finite differences through Python systems. The 10 ms step cap keeps the 100 Hz logs.
@@ -113,9 +193,17 @@ class Scenario:
     blade still."""
     body_motion: BodyMotion = field(default_factory=BodyMotion)
     edge_load: EdgeLoad = field(default_factory=EdgeLoad)
+    controller: str = "test_law"
+    """"nmpc" (the paper's NMPC with its previewer) or "test_law" (the PD test law)."""
     test_law: TestLaw = field(default_factory=TestLaw)
+    reference: Reference = field(default_factory=Reference)
+    """The blade edge's world reference, tracked by the NMPC."""
+    nmpc: Nmpc = field(default_factory=Nmpc)
     plant: MachineParams = field(default_factory=MachineParams)
     """The plant's machine parameters (any field may be overridden in YAML)."""
+    model: MachineParams = field(default_factory=MachineParams)
+    """The NMPC prediction model's own copy: set it apart from `plant` for deliberate
+    plant/model mismatch."""
     simulator: SimulatorConfig = field(default_factory=_default_simulator)
     log_period_s: float = 0.01
     """Sampling period of the logged signals (s), in (0, 1]."""
@@ -131,11 +219,40 @@ class Scenario:
         _require(lo < self.initial_theta1_rad < hi, "Scenario.initial_theta1_rad",
                  f"an angle inside the stroke's joint range ({lo:.4f}, {hi:.4f}) rad",
                  self.initial_theta1_rad)
+        _require(self.controller in ("nmpc", "test_law"), "Scenario.controller",
+                 "'nmpc' or 'test_law'", self.controller)
+        if self.controller == "nmpc":
+            self._check_reach(lo, hi)
         cyl = self.plant.cylinder
         _require(cyl.return_pressure_pa <= self.initial_pressure_a_pa < cyl.supply_pressure_pa,
                  "Scenario.initial_pressure_a_pa",
                  f"a pressure in [{cyl.return_pressure_pa}, {cyl.supply_pressure_pa}) Pa",
                  self.initial_pressure_a_pa)
+        from dozer_drake.physics import holding_pressures
+
+        _, p_b = holding_pressures(self.plant.arm, cyl, self.initial_theta1_rad,
+                                   self.initial_pressure_a_pa, self.body_motion.pitch_rad[0])
+        _require(cyl.return_pressure_pa <= p_b < cyl.relief_pressure_pa,
+                 "Scenario.initial_pressure_a_pa",
+                 "a pressure whose holding rod-side pressure lies in [return_pressure_pa, "
+                 f"relief_pressure_pa) (it needs p_b = {p_b:.4g} Pa)", self.initial_pressure_a_pa)
+
+
+    def _check_reach(self, lo: float, hi: float) -> None:
+        """Every desired elevation must be reachable within the stroke from the body's heights
+        and pitches over the run (checked at each body-motion extreme)."""
+        from dozer_drake.kinematics import joint_angle_for_edge_elevation
+
+        motion = self.body_motion
+        poses = np.array([[0.0, z, p] for z in (min(motion.z_m), max(motion.z_m))
+                          for p in (min(motion.pitch_rad), max(motion.pitch_rad))])
+        for elevation in self.reference.elevation_m:
+            theta, ok = joint_angle_for_edge_elevation(self.plant.arm, poses, elevation)
+            _require(bool(np.all(ok) and np.all((theta > lo) & (theta < hi))),
+                     "Reference.elevation_m",
+                     f"elevations the blade can reach: joint angles inside ({lo:.4f}, {hi:.4f}) "
+                     f"rad for every body pose of the run, but {elevation} m needs "
+                     f"{np.round(theta, 4).tolist()} rad", self.reference.elevation_m)
 
 
 def validate_tree(obj):

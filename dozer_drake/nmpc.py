@@ -1,0 +1,257 @@
+"""NmpcController: the paper's NMPC (Sec. III, eqs. 13-15) as a periodic Drake LeafSystem."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+from pydrake.solvers import (
+    IpoptSolver,
+    MathematicalProgram,
+    SnoptSolver,
+    SolverOptions,
+)
+from pydrake.systems.framework import LeafSystem
+
+from dozer_drake.prediction import ModelSmoothing, PredictionModel, model_state
+
+
+@dataclass
+class SolveRecord:
+    """What one NMPC solve did."""
+
+    time_s: float
+    wall_ms: float
+    success: bool
+    status: str
+    cost_evaluations: int
+    cost: float
+    command: float
+    fallback: bool
+
+
+@dataclass
+class SolveLog:
+    records: list[SolveRecord] = field(default_factory=list)
+
+    @property
+    def failures(self) -> int:
+        return sum(r.fallback for r in self.records)
+
+    def array(self, name: str) -> np.ndarray:
+        return np.array([getattr(r, name) for r in self.records], dtype=float)
+
+
+class NmpcProblem:
+    """Single-shooting OCP of eqs. (13)-(15) over the Nc inputs u_0..u_{Nc-1}.
+
+    J = sum_{k=1}^{Np-1} Q q^{k-1} (ref_k - theta_k)^2 + sum_{n=1}^{Nc-1} R (u_{n-1} - u_n)^2
+        + W (ref_Np - theta_Np)^2,
+    the input held at u_{Nc-1} after the control horizon (so eq. 15's n = Nc term is zero),
+    subject to u in [-1, 1] and theta_k inside the stroke's joint range. The cost is multiplied
+    by `cost_scale`, which leaves the minimiser unchanged and puts the values near one for the
+    solvers' tolerances.
+
+    Preconditioning: the solver's decision variables are z with u = u_ws + T z, where u_ws is
+    the warm start and T = L^-T for the Cholesky factor L of the Gauss-Newton Hessian
+    2 S^T diag(w) S + 2 R D^T D at u_ws (plus a small floor, because inside the valve's deadband
+    S nearly vanishes). The cost in z then has a Hessian near the identity, which the solvers'
+    quasi-Newton updates start from; the box on u becomes a linear constraint on z. This changes
+    how the solver walks, not what it solves.
+    """
+
+    def __init__(self, model: PredictionModel, settings, joint_range):
+        self.model = model
+        self.settings = settings
+        np_, nc = settings.prediction_horizon, settings.control_horizon
+        k = np.arange(1, np_ + 1)
+        weights = settings.q_weight * settings.q_growth ** (k - 1.0)
+        weights[-1] = settings.w_weight
+        self.error_weights = weights * settings.cost_scale
+        self.input_weight = settings.r_weight * settings.cost_scale
+        difference = np.zeros((nc - 1, nc))
+        difference[np.arange(nc - 1), np.arange(nc - 1)] = 1.0
+        difference[np.arange(nc - 1), np.arange(1, nc)] = -1.0
+        self.difference = difference
+        self.joint_range = joint_range
+        self.hessian_floor = 8.0 * self.input_weight + 1e-9
+        self.warm_start = np.zeros(nc)
+        self.transform = np.eye(nc)
+        self.x0 = np.zeros(6)
+        self.reference = np.zeros(np_)
+        self.evaluations = 0
+        self._cache_key, self._cache = None, None
+
+    def set_problem(self, x0, reference, warm_start) -> None:
+        """Sets the measured state, the previewed reference and the warm start, and computes
+        the preconditioner at the warm start."""
+        self.x0 = np.asarray(x0, dtype=float)
+        self.reference = np.asarray(reference, dtype=float)
+        self._cache_key = None
+        self.warm_start = np.asarray(warm_start, dtype=float)
+        self.transform = np.linalg.inv(np.linalg.cholesky(self.gauss_newton_hessian(
+            self.warm_start))).T
+
+    def gauss_newton_hessian(self, inputs) -> np.ndarray:
+        _, sens = self.trajectory(inputs)
+        hessian = 2.0 * sens.T @ (self.error_weights[:, None] * sens)
+        hessian += 2.0 * self.input_weight * self.difference.T @ self.difference
+        return hessian + self.hessian_floor * np.eye(hessian.shape[0])
+
+    def inputs_from(self, z) -> np.ndarray:
+        """u = u_ws + T z."""
+        return self.warm_start + self.transform @ z
+
+    def trajectory(self, inputs):
+        """Predicted theta_1..theta_Np and d theta_k / d u_j, cached per input vector."""
+        key = (np.asarray(inputs, dtype=float).tobytes(), self.x0.tobytes())
+        if key != self._cache_key:
+            states, sens = self.model.rollout_with_sensitivity(
+                self.x0, inputs, self.settings.prediction_horizon)
+            self._cache_key, self._cache = key, (states[:, 0], sens[:, 0, :])
+            self.evaluations += 1
+        return self._cache
+
+    def cost_and_gradient(self, inputs):
+        inputs = np.asarray(inputs, dtype=float)
+        theta, sens = self.trajectory(inputs)
+        error = self.reference - theta
+        moves = self.difference @ inputs
+        cost = self.error_weights @ error**2 + self.input_weight * moves @ moves
+        gradient = (-2.0 * (self.error_weights * error) @ sens
+                    + 2.0 * self.input_weight * self.difference.T @ moves)
+        return float(cost), gradient
+
+    def cost(self, inputs) -> float:
+        return self.cost_and_gradient(inputs)[0]
+
+    # MathematicalProgram callbacks: read the values and the incoming gradient, return one
+    # AutoDiffXd per output with the chain rule applied (much faster than AutoDiffXd arithmetic).
+    def _cost_callback(self, z):
+        if z.dtype != object:
+            return self.cost(self.inputs_from(z))
+        values, d_z = ExtractValue(z).ravel(), ExtractGradient(z)
+        cost, gradient = self.cost_and_gradient(self.inputs_from(values))
+        return AutoDiffXd(cost, (gradient @ self.transform) @ d_z)
+
+    def _joint_callback(self, z):
+        if z.dtype != object:
+            return self.trajectory(self.inputs_from(z))[0]
+        values, d_z = ExtractValue(z).ravel(), ExtractGradient(z)
+        theta, sens = self.trajectory(self.inputs_from(values))
+        jac = (sens @ self.transform) @ d_z
+        return np.array([AutoDiffXd(theta[i], jac[i]) for i in range(theta.size)])
+
+    def make_program(self):
+        """The program in the preconditioned variables z; returns it, z and the input box
+        constraint whose coefficients `update_box` sets before each solve."""
+        nc = self.settings.control_horizon
+        prog = MathematicalProgram()
+        z = prog.NewContinuousVariables(nc, "z")
+        box = prog.AddLinearConstraint(np.eye(nc), -np.ones(nc), np.ones(nc), z)
+        prog.AddCost(self._cost_callback, vars=z)
+        lo, hi = self.joint_range
+        prog.AddConstraint(self._joint_callback,
+                           lb=np.full(self.settings.prediction_horizon, lo),
+                           ub=np.full(self.settings.prediction_horizon, hi), vars=z,
+                           description="joint_range")
+        return prog, z, box
+
+    def update_box(self, box) -> None:
+        """-1 <= u_ws + T z <= 1."""
+        box.evaluator().UpdateCoefficients(self.transform, -1.0 - self.warm_start,
+                                           1.0 - self.warm_start)
+
+
+def make_solver(settings):
+    """The solver and its options, as recorded in the run's scenario."""
+    options = SolverOptions()
+    if settings.solver == "snopt":
+        solver = SnoptSolver()
+        options.SetOption(solver.id(), "Major iterations limit", settings.max_iterations)
+        options.SetOption(solver.id(), "Major optimality tolerance", settings.optimality_tolerance)
+        options.SetOption(solver.id(), "Major feasibility tolerance", 1e-6)
+    elif settings.solver == "ipopt":
+        solver = IpoptSolver()
+        options.SetOption(solver.id(), "max_iter", settings.max_iterations)
+        options.SetOption(solver.id(), "tol", settings.optimality_tolerance)
+        options.SetOption(solver.id(), "print_level", 0)
+        options.SetOption(solver.id(), "hessian_approximation", "limited-memory")
+    else:
+        raise ValueError(f"Nmpc.solver = {settings.solver!r}: accepted 'snopt' or 'ipopt'")
+    return solver, options
+
+
+class NmpcController(LeafSystem):
+    """Periodic NMPC at Ts with a zero-order-hold output.
+
+    At every t_k = k Ts it solves eqs. (13)-(15) from the measured state, warm-started from the
+    previous plan shifted by one sample, and holds u_0 until t_{k+1}. A failed solve, a
+    non-finite solution or a non-finite measurement applies the shifted previous plan instead
+    and counts as a fallback in `solve_log`; a NaN never reaches the output.
+
+    Input ports:
+      state: measured [theta1 (rad), theta1_dot (rad/s), p_a (Pa), p_b (Pa), x_v, x_v_dot (1/s)]
+        (eq. 14).
+      reference: theta1_ref at t_k + j Ts, j = 1..Np (rad), from ReferencePreviewer.
+      tau_ext: external joint torque for the prediction model (N m); 0 in the paper.
+    Output ports:
+      command: the valve command u in [-1, 1], held between samples.
+    Discrete state: the applied command (1) and the current plan (Nc).
+    """
+
+    def __init__(self, model_params, settings, joint_range):
+        super().__init__()
+        self.settings = settings
+        smoothing = ModelSmoothing(settings.friction_smoothing_m_s, settings.opening_smoothing)
+        self.model = PredictionModel(model_params, settings.sample_time_s, settings.substeps,
+                                     smoothing)
+        self.problem = NmpcProblem(self.model, settings, joint_range)
+        self._prog, self._z, self._box = self.problem.make_program()
+        self._solver, self._options = make_solver(settings)
+        self.solve_log = SolveLog()
+        self.DeclareVectorInputPort("state", 6)
+        self.DeclareVectorInputPort("reference", settings.prediction_horizon)
+        self.DeclareVectorInputPort("tau_ext", 1)
+        command = self.DeclareDiscreteState(1)
+        self._plan_index = self.DeclareDiscreteState(settings.control_horizon)
+        self.DeclareStateOutputPort("command", command)
+        self.DeclarePeriodicDiscreteUpdateEvent(settings.sample_time_s, 0.0, self._update)
+
+    def solve(self, t: float, state, reference, tau_ext, previous_plan):
+        """One NMPC step: returns (plan, record)."""
+        warm = np.clip(np.append(previous_plan[1:], previous_plan[-1]), -1.0, 1.0)
+        start = time.perf_counter()
+        self.problem.evaluations = 0
+        success, status, plan, cost = False, "non-finite measurement", warm, np.nan
+        if np.all(np.isfinite(state)) and np.all(np.isfinite(reference)):
+            self.model.tau_ext_n_m = float(tau_ext)
+            try:
+                self.problem.set_problem(model_state(*state), reference, warm)
+                self.problem.update_box(self._box)
+                result = self._solver.Solve(self._prog, np.zeros(warm.size), self._options)
+                plan = self.problem.inputs_from(result.GetSolution(self._z))
+                success = result.is_success() and bool(np.all(np.isfinite(plan)))
+                status = result.get_solution_result().name
+                cost = result.get_optimal_cost() if success else np.nan
+            except (RuntimeError, np.linalg.LinAlgError) as error:  # must not stop the machine
+                status = f"exception: {error}"
+        fallback = not success
+        if fallback:
+            plan = warm
+        plan = np.clip(plan, -1.0, 1.0)
+        record = SolveRecord(t, 1e3 * (time.perf_counter() - start), success, status,
+                             self.problem.evaluations, float(cost), float(plan[0]), fallback)
+        return plan, record
+
+    def _update(self, context, discrete_state):
+        plan, record = self.solve(
+            context.get_time(), self.GetInputPort("state").Eval(context),
+            self.GetInputPort("reference").Eval(context),
+            self.GetInputPort("tau_ext").Eval(context)[0],
+            context.get_discrete_state(self._plan_index).CopyToVector())
+        self.solve_log.records.append(record)
+        discrete_state.get_mutable_vector(0).SetAtIndex(0, plan[0])
+        discrete_state.get_mutable_vector(self._plan_index).SetFromVector(plan)

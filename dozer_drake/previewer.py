@@ -1,0 +1,100 @@
+"""ReferencePreviewer: the world-frame blade-edge reference mapped to joint space over the horizon
+(paper Sec. IV, Table 1, eqs. 16-17)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.trajectories import PiecewisePolynomial
+
+from dozer_drake import kinematics
+from dozer_drake.parameters import ArmParams
+
+
+class DesiredElevation:
+    """Desired world elevation of the blade edge, in the time domain (a function of t, for a
+    stationary vehicle) or the space domain (a function of the edge's world x). A shape-
+    preserving cubic through the knots, held constant beyond them."""
+
+    def __init__(self, domain: str, at: list[float], elevation_m: list[float]):
+        if domain not in ("time", "space"):
+            raise ValueError(f"Reference.domain = {domain!r} is invalid: accepted 'time' or 'space'")
+        self.domain = domain
+        self._lo, self._hi = float(at[0]), float(at[-1])
+        values = np.array([elevation_m], dtype=float)
+        if len(at) == 1:
+            self._curve = PiecewisePolynomial(values)
+        else:
+            self._curve = PiecewisePolynomial.CubicShapePreserving(np.asarray(at, float), values,
+                                                                   zero_end_point_derivatives=True)
+
+    def __call__(self, t_or_x) -> np.ndarray:
+        """Desired elevation (m) at the abscissas (s in the time domain, m in the space domain)."""
+        s = np.clip(np.atleast_1d(np.asarray(t_or_x, dtype=float)), self._lo, self._hi)
+        return np.array([self._curve.value(v)[0, 0] for v in s])
+
+    def at_edge(self, t, edge_x) -> np.ndarray:
+        """Desired elevation for an edge at world x = edge_x at time t."""
+        return self(edge_x if self.domain == "space" else t)
+
+
+def extrapolate_body_pose(pose, velocity, dt):
+    """Eq. (17): the body pose dt seconds ahead with constant x, z and pitch rates."""
+    return np.asarray(pose)[None, :] + np.asarray(dt)[:, None] * np.asarray(velocity)[None, :]
+
+
+class ReferencePreviewer(LeafSystem):
+    """Table 1: for k = 1..Np, predict the body pose at t0 + k Ts by eq. (17), construct the desired
+    edge point in the world, and solve the inverse kinematics for theta1_ref(k).
+
+    In the space domain the desired elevation is taken at the edge's predicted world x, computed
+    from the predicted body pose with the blade's current pose in the body frame (the paper's
+    simplification, Sec. IV); `ik_iterations` > 0 refines that x with the angle just solved.
+
+    Input ports:
+      body_pose: measured body [x (m), z (m), pitch (rad)].
+      body_velocity: measured body [x_dot (m/s), z_dot (m/s), pitch_dot (rad/s)].
+      joint_state: [theta1 (rad), theta1_dot (rad/s)].
+    Output ports:
+      preview: theta1_ref at t0 + k Ts, k = 1..Np (rad).
+      reference_now: [theta1_ref at t0 for the measured body pose (rad), desired edge
+        elevation at t0 (m)], for logging and plots.
+    """
+
+    def __init__(self, arm: ArmParams, desired: DesiredElevation, sample_time_s: float,
+                 horizon: int, ik_iterations: int = 0):
+        super().__init__()
+        self._arm, self._desired = arm, desired
+        self._offsets = sample_time_s * np.arange(1, horizon + 1)
+        self._ik_iterations = int(ik_iterations)
+        self.DeclareVectorInputPort("body_pose", 3)
+        self.DeclareVectorInputPort("body_velocity", 3)
+        self.DeclareVectorInputPort("joint_state", 2)
+        self.DeclareVectorOutputPort("preview", horizon, self._calc_preview)
+        self.DeclareVectorOutputPort("reference_now", 2, self._calc_now)
+
+    def joint_references(self, t0, pose, velocity, theta1, offsets) -> np.ndarray:
+        """theta1_ref at t0 + offsets for the measured body state and joint angle."""
+        poses = extrapolate_body_pose(pose, velocity, offsets)
+        theta = np.full(len(offsets), float(theta1))
+        for _ in range(1 + self._ik_iterations):
+            edge_x = kinematics.edge_in_world(self._arm, poses, theta)[:, 0]
+            elevation = self._desired.at_edge(t0 + offsets, edge_x)
+            theta, _ = kinematics.joint_angle_for_edge_elevation(self._arm, poses, elevation)
+        return theta
+
+    def _inputs(self, context):
+        return (self.GetInputPort("body_pose").Eval(context),
+                self.GetInputPort("body_velocity").Eval(context),
+                self.GetInputPort("joint_state").Eval(context)[0])
+
+    def _calc_preview(self, context, output: BasicVector):
+        output.SetFromVector(self.joint_references(context.get_time(), *self._inputs(context),
+                                                   self._offsets))
+
+    def _calc_now(self, context, output: BasicVector):
+        pose, velocity, theta1 = self._inputs(context)
+        t = context.get_time()
+        theta_ref = self.joint_references(t, pose, velocity, theta1, np.zeros(1))[0]
+        edge_x = kinematics.edge_in_world(self._arm, pose, theta1)[0]
+        output.SetFromVector([theta_ref, self._desired.at_edge(t, edge_x)[0]])

@@ -1,0 +1,20 @@
+# The same PD test law as plant_stationary, with the machine driving forward at 1 m/s and
+# dropping into a trench from 2.5 s: the body descends 0.1 m and pitches 0.05 rad nose down
+# by 4 s. The body's motion disturbs the arm through the plant's inertial coupling; the
+# test law tracks the joint angle only, so the blade edge's world elevation follows the body.
+name: plant_moving
+duration_s: 6.0
+initial_theta1_rad: 0.0
+body_motion:
+  # Two knots: a smooth S-curve between them (zero rates at both), the pose held before and
+  # after, so the body is level until 2.5 s and settled in the trench from 4 s.
+  times_s: [2.5, 4.0]
+  x_m: [0.0, 0.0]
+  z_m: [0.0, -0.1]
+  pitch_rad: [0.0, -0.05]
+  speed_m_s: 1.0
+test_law:
+  times_s: [0.0, 1.5, 3.5, 5.0]
+  theta1_rad: [0.0, 0.06, -0.03, 0.0]
+  kp_per_rad: 18.0
+  kd_s_per_rad: 0.0

@@ -1,0 +1,12 @@
+# The open-loop plant with the PD test law on joint 1, machine standing still.
+# The blade rises to 0.06 rad, drops to -0.03 rad and returns to 0 by 5 s; the last second
+# shows it settling. Parameters not given here take their defaults (dozer_drake/parameters.py);
+# a run writes every value it used to its scenario.yaml.
+name: plant_stationary
+duration_s: 6.0
+initial_theta1_rad: 0.0
+test_law:
+  times_s: [0.0, 1.5, 3.5, 5.0]
+  theta1_rad: [0.0, 0.06, -0.03, 0.0]
+  kp_per_rad: 18.0
+  kd_s_per_rad: 0.0

@@ -1,0 +1,21 @@
+"""Shared fixtures of the dozer_drake test suite."""
+
+import pytest
+from pydrake.systems.framework import DiagramBuilder
+
+from dozer_drake.parameters import MachineParams
+from dozer_drake.plant import add_dozer_plant
+
+
+@pytest.fixture
+def params() -> MachineParams:
+    return MachineParams()
+
+
+@pytest.fixture(scope="module")
+def plant():
+    """The dozer MultibodyPlant as the diagram factory makes it (the builder is kept alive)."""
+    builder = DiagramBuilder()
+    mbp, _ = add_dozer_plant(builder)
+    mbp._test_builder = builder  # keep the owning builder alive with the plant
+    return mbp

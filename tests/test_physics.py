@@ -1,0 +1,316 @@
+"""The paper's equations (1)-(12) in dozer_drake.physics, against hand calculations, closed forms
+and finite differences."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dozer_drake import physics
+from dozer_drake.parameters import GRAVITY_M_S2, MachineParams, ValveParams
+
+P = MachineParams()
+ARM, CYL, VALVE = P.arm, P.cylinder, P.valve
+EXACT_VALVE = ValveParams(laminar_transition_pa=0.0)
+K_V = (200e-3 / 60.0) / math.sqrt(3.5e6)  # rated flow / sqrt(rated drop), by hand
+A_A = math.pi / 4 * 0.110**2
+A_B = math.pi / 4 * (0.110**2 - 0.070**2)
+THETAS = np.linspace(-0.2, 0.3, 11)
+
+
+# --- Lift geometry: eqs. (2)-(3) -----------------------------------------------------------------
+
+
+def test_cylinder_length_is_distance_between_pins():
+    # Body pin at L11 along the reference direction, arm pin at L12 rotated by beta1 - theta1.
+    for theta in THETAS:
+        gamma = ARM.beta1_rad - theta
+        body_pin = np.array([ARM.l11_m, 0.0])
+        arm_pin = ARM.l12_m * np.array([math.cos(gamma), math.sin(gamma)])
+        assert physics.cylinder_length(ARM, theta) == pytest.approx(
+            np.linalg.norm(arm_pin - body_pin), rel=1e-13)
+
+
+def test_moment_arm_equals_central_difference_of_cylinder_length():
+    h = 1e-6
+    for theta in np.linspace(-0.25, 0.35, 25):
+        fd = (physics.cylinder_length(ARM, theta + h)
+              - physics.cylinder_length(ARM, theta - h)) / (2 * h)
+        assert physics.moment_arm(ARM, theta) == pytest.approx(fd, rel=1e-7)
+
+
+def test_moment_arm_is_negative_over_working_range():
+    # Extending the cylinder lowers the blade.
+    assert np.all(physics.moment_arm(ARM, THETAS) < 0)
+
+
+def test_piston_position_and_its_inverse():
+    x = physics.piston_position(ARM, CYL, THETAS)
+    np.testing.assert_allclose(x, physics.cylinder_length(ARM, THETAS) - 1.50, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(physics.joint_angle_at_piston(ARM, CYL, x), THETAS, atol=1e-12)
+    xs = np.linspace(0.0, CYL.stroke_m, 13)
+    np.testing.assert_allclose(
+        physics.piston_position(ARM, CYL, physics.joint_angle_at_piston(ARM, CYL, xs)), xs,
+        atol=1e-12)
+
+
+def test_joint_range_matches_stroke_ends_and_covers_working_range():
+    lo, hi = physics.joint_range(ARM, CYL)
+    assert physics.piston_position(ARM, CYL, lo) == pytest.approx(CYL.stroke_m, abs=1e-12)
+    assert physics.piston_position(ARM, CYL, hi) == pytest.approx(0.0, abs=1e-12)
+    assert lo < ARM.working_range_rad[0] < ARM.working_range_rad[1] < hi
+
+
+# --- Arm: eq. (1) ------------------------------------------------------------------------------
+
+
+def test_gravity_torque_and_joint_acceleration_by_hand():
+    theta, tau, tau_ext = 0.1, 1.2e5, 3.0e3
+    mgd = 3200.0 * 9.81 * 2.85
+    assert physics.gravity_torque(ARM, theta) == pytest.approx(-mgd * math.cos(theta), rel=1e-14)
+    assert physics.gravity_torque(ARM, theta, body_pitch=0.2) == pytest.approx(
+        -mgd * math.cos(0.3), rel=1e-14)
+    assert physics.joint_acceleration(ARM, tau, theta, tau_ext) == pytest.approx(
+        (tau - mgd * math.cos(theta) - tau_ext) / 28000.0, rel=1e-13)
+
+
+# --- Orifice flows: eqs. (5)-(8) ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("path", range(4))
+def test_exact_orifice_flow_of_each_path(path):
+    p_a, p_b = 6.0e6, 9.0e6
+    ps, pr = CYL.supply_pressure_pa, CYL.return_pressure_pa
+    openings = np.zeros(4)
+    openings[path] = 0.37
+    q_a, q_b = physics.valve_flows(EXACT_VALVE, CYL, openings, p_a, p_b)
+    expected = {
+        0: (K_V * 0.37 * math.sqrt(ps - p_a), 0.0),   # P -> A
+        1: (0.0, K_V * 0.37 * math.sqrt(ps - p_b)),   # P -> B
+        2: (-K_V * 0.37 * math.sqrt(p_a - pr), 0.0),  # A -> T
+        3: (0.0, -K_V * 0.37 * math.sqrt(p_b - pr)),  # B -> T
+    }[path]
+    assert q_a == pytest.approx(expected[0], rel=1e-12, abs=1e-18)
+    assert q_b == pytest.approx(expected[1], rel=1e-12, abs=1e-18)
+
+
+def test_exact_orifice_flow_reverses_with_pressure_drop():
+    # A chamber above supply pressure pushes oil back into the supply line: v(dp) is odd.
+    q_a, _ = physics.valve_flows(EXACT_VALVE, CYL, [0.5, 0, 0, 0], 22.0e6, 1.0e6)
+    assert q_a == pytest.approx(-K_V * 0.5 * math.sqrt(2.0e6), rel=1e-12)
+
+
+def test_regularized_orifice_flow_close_to_exact_at_1_mpa():
+    dp = 1.0e6
+    exact = physics.orifice_flow(K_V, 0.6, dp, 0.0)
+    assert exact == pytest.approx(K_V * 0.6 * 1000.0, rel=1e-14)
+    regular = physics.orifice_flow(K_V, 0.6, dp, VALVE.laminar_transition_pa)
+    assert regular == pytest.approx(exact, rel=3e-3)
+    assert regular < exact
+
+
+def test_regularized_orifice_flow_is_linear_near_zero():
+    pt = VALVE.laminar_transition_pa
+    slope = K_V * 0.6 / math.sqrt(pt)  # laminar limit dp / sqrt(p_t)
+    for dp in (-10.0, -1.0, 1.0, 10.0):
+        assert physics.orifice_flow(K_V, 0.6, dp, pt) == pytest.approx(slope * dp, rel=1e-8)
+    # Finite slope at zero (the exact root has an infinite one).
+    h = 1e-3
+    fd = (physics.signed_sqrt(h, pt) - physics.signed_sqrt(-h, pt)) / (2 * h)
+    assert fd == pytest.approx(1 / math.sqrt(pt), rel=1e-9)
+
+
+def test_valve_flow_direction_and_magnitude():
+    p_a, p_b = 5.0e6, 7.0e6
+    ps, pr = CYL.supply_pressure_pa, CYL.return_pressure_pa
+    # x_v = +0.6: P->A open at eps = 0.25 + 0.30 * 0.5 = 0.40, B->T at 0.35 + 0.30 * 0.5 = 0.50.
+    q_a, q_b = physics.valve_flows(EXACT_VALVE, CYL, physics.path_openings(EXACT_VALVE, 0.6),
+                                   p_a, p_b)
+    assert q_a > 0 and q_b < 0
+    assert q_a == pytest.approx(K_V * 0.40 * math.sqrt(ps - p_a), rel=1e-12)
+    assert q_b == pytest.approx(-K_V * 0.50 * math.sqrt(p_b - pr), rel=1e-12)
+    # x_v = -0.6: P->B at 0.40, A->T at 0.50.
+    q_a, q_b = physics.valve_flows(EXACT_VALVE, CYL, physics.path_openings(EXACT_VALVE, -0.6),
+                                   p_a, p_b)
+    assert q_a < 0 and q_b > 0
+    assert q_a == pytest.approx(-K_V * 0.50 * math.sqrt(p_a - pr), rel=1e-12)
+    assert q_b == pytest.approx(K_V * 0.40 * math.sqrt(ps - p_b), rel=1e-12)
+
+
+# --- Valve openings: Fig. 3 --------------------------------------------------------------------
+
+
+def test_path_openings_zero_inside_deadband():
+    for x_v in np.linspace(-0.10, 0.10, 41):
+        np.testing.assert_array_equal(physics.path_openings(VALVE, x_v), np.zeros(4))
+
+
+def test_path_openings_by_hand_interpolation():
+    # x_v = +0.2: P->A 0.06 * (0.05 / 0.15), B->T 0.12 * (0.10 / 0.20); the others closed.
+    np.testing.assert_allclose(physics.path_openings(VALVE, 0.2), [0.02, 0.0, 0.0, 0.06],
+                               atol=1e-14)
+    np.testing.assert_allclose(physics.path_openings(VALVE, -0.2), [0.0, 0.02, 0.06, 0.0],
+                               atol=1e-14)
+    np.testing.assert_allclose(physics.path_openings(VALVE, 1.0), [1, 0, 0, 1], atol=0)
+    # Held beyond full stroke.
+    np.testing.assert_allclose(physics.path_openings(VALVE, -1.3), [0, 1, 1, 0], atol=0)
+
+
+def test_spool_acceleration_is_eq_4():
+    wn, xi = 2 * math.pi * 10.0, 0.7
+    assert physics.spool_acceleration(VALVE, 0.2, -3.0, 0.5) == pytest.approx(
+        -2 * xi * wn * (-3.0) - wn**2 * 0.2 + wn**2 * 0.5, rel=1e-13)
+
+
+# --- Friction: eq. (12) ------------------------------------------------------------------------
+
+
+def test_friction_zero_at_rest():
+    assert physics.stribeck_friction(CYL, 0.0) == 0.0
+
+
+def test_friction_at_stribeck_velocity():
+    v_s, f_c, f_s, b_c, reg = 0.02, 1200.0, 2000.0, 8000.0, 1e-3
+    expected = math.tanh(v_s / reg) * (f_c + (f_s - f_c) / math.e) + b_c * v_s
+    assert physics.stribeck_friction(CYL, v_s) == pytest.approx(expected, rel=1e-12)
+    # Exact sign (regularization 0) drops the tanh factor.
+    assert physics.stribeck_friction(CYL, v_s, 0.0) == pytest.approx(
+        f_c + (f_s - f_c) / math.e + b_c * v_s, rel=1e-12)
+
+
+def test_friction_far_from_zero_is_coulomb_plus_viscous():
+    assert physics.stribeck_friction(CYL, 0.5) == pytest.approx(1200.0 + 8000.0 * 0.5, rel=1e-9)
+
+
+def test_friction_regularized_near_zero_tracks_static_friction():
+    # Inside the stick band: tanh(v / reg) times almost the full static friction f_s.
+    v = 1e-4
+    assert physics.stribeck_friction(CYL, v) == pytest.approx(
+        math.tanh(0.1) * (1200.0 + 800.0 * math.exp(-(v / 0.02) ** 2)) + 8000.0 * v, rel=1e-12)
+    assert physics.stribeck_friction(CYL, v) == pytest.approx(
+        math.tanh(0.1) * 2000.0 + 8000.0 * v, rel=1e-4)
+
+
+def test_friction_is_odd():
+    v = np.linspace(0.0, 0.3, 61)
+    np.testing.assert_allclose(physics.stribeck_friction(CYL, -v),
+                               -physics.stribeck_friction(CYL, v), rtol=0, atol=1e-12)
+
+
+# --- Chambers: eqs. (9)-(10) and limit valves ---------------------------------------------------
+
+
+def test_chamber_rates_zero_for_closed_valve_at_rest():
+    dp_a, dp_b = physics.chamber_pressure_rates(CYL, 0.0, 0.0, 0.6, 0.0, 5.0e6, 9.0e6)
+    assert dp_a == 0.0 and dp_b == 0.0
+
+
+def test_chamber_rates_closed_valve_moving_piston():
+    x, x_dot, beta = 0.6, 0.05, 1.2e9
+    v_a = A_A * x + 1.0e-3
+    v_b = A_B * (1.22 - x) + 1.0e-3
+    dp_a, dp_b = physics.chamber_pressure_rates(CYL, 0.0, 0.0, x, x_dot, 5.0e6, 9.0e6)
+    assert dp_a == pytest.approx(-beta * A_A * x_dot / v_a, rel=1e-12)
+    assert dp_b == pytest.approx(beta * A_B * x_dot / v_b, rel=1e-12)
+
+
+def test_chamber_rates_split_flow_between_cylinders():
+    x, q_a, q_b = 0.4, 2.0e-3, -1.0e-3
+    v_a = A_A * x + 1.0e-3
+    v_b = A_B * (1.22 - x) + 1.0e-3
+    dp_a, dp_b = physics.chamber_pressure_rates(CYL, q_a, q_b, x, 0.0, 5.0e6, 9.0e6)
+    assert dp_a == pytest.approx(1.2e9 / v_a * q_a / 2, rel=1e-12)
+    assert dp_b == pytest.approx(1.2e9 / v_b * q_b / 2, rel=1e-12)
+
+
+def test_chamber_volumes_clip_to_stroke():
+    v_a, v_b = physics.chamber_volumes(CYL, 1.5)
+    assert v_a == pytest.approx(A_A * 1.22 + 1e-3) and v_b == pytest.approx(1e-3)
+    v_a, v_b = physics.chamber_volumes(CYL, -0.1)
+    assert v_a == pytest.approx(1e-3) and v_b == pytest.approx(A_B * 1.22 + 1e-3)
+
+
+def test_makeup_and_relief_flows():
+    g_makeup = 200e-3 / 60.0 / 0.5e6
+    g_relief = 200e-3 / 60.0 / 2.0e6
+    assert physics.limit_valve_flow(CYL, 0.1e6) == pytest.approx(g_makeup * 0.2e6, rel=1e-12)
+    assert physics.limit_valve_flow(CYL, 0.1e6) > 0
+    assert physics.limit_valve_flow(CYL, 27.0e6) == pytest.approx(-g_relief * 2.0e6, rel=1e-12)
+    assert physics.limit_valve_flow(CYL, 27.0e6) < 0
+    for p in (0.3e6, 5e6, 20e6, 25e6):
+        assert physics.limit_valve_flow(CYL, p) == 0.0
+
+
+def test_cavitating_chamber_cannot_fall_below_zero():
+    # Chamber A at zero absolute pressure while the piston extends fast: its volume grows faster
+    # than the make-up valve can fill it, and the pressure rate is clipped to 0.
+    dp_a, _ = physics.chamber_pressure_rates(CYL, 0.0, 0.0, 0.6, 0.5, 0.0, 9.0e6)
+    assert dp_a == 0.0
+    # Just above zero the same motion still lowers the pressure (make-up flow is too small).
+    dp_a, _ = physics.chamber_pressure_rates(CYL, 0.0, 0.0, 0.6, 0.5, 1.0, 9.0e6)
+    assert dp_a < 0.0
+
+
+# --- Cylinder force: eq. (11) and end stops -----------------------------------------------------
+
+
+def test_end_stop_force():
+    for x in np.linspace(0.0, 1.22, 7):
+        assert physics.end_stop_force(CYL, x, 0.3) == 0.0
+    k, c = 1.0e8, 2.0e6
+    assert physics.end_stop_force(CYL, -0.01, 0.0) == pytest.approx(k * 0.01)
+    assert physics.end_stop_force(CYL, 1.23, 0.0) == pytest.approx(-k * 0.01)
+    assert physics.end_stop_force(CYL, -0.01, -0.1) == pytest.approx(k * 0.01 + c * 0.1)
+    assert physics.end_stop_force(CYL, 1.23, 0.1) == pytest.approx(-k * 0.01 - c * 0.1)
+
+
+def test_cylinder_force_is_eq_11():
+    p_a, p_b, x, x_dot = 8.0e6, 4.0e6, 0.5, 0.03
+    friction = (math.tanh(30.0) * (1200 + 800 * math.exp(-(1.5**2))) + 8000 * x_dot)
+    assert physics.cylinder_force(CYL, p_a, p_b, x, x_dot) == pytest.approx(
+        p_a * A_A - p_b * A_B - friction, rel=1e-12)
+
+
+def test_holding_pressures_balance_gravity():
+    for theta in THETAS:
+        for pitch in (0.0, 0.15, -0.1):
+            p_a, p_b = physics.holding_pressures(ARM, CYL, theta, 2.0e6, body_pitch=pitch)
+            assert p_a == 2.0e6
+            force = p_a * A_A - p_b * A_B
+            tau = 2 * physics.moment_arm(ARM, theta) * force
+            gravity = -3200 * GRAVITY_M_S2 * 2.85 * math.cos(theta + pitch)
+            assert tau + gravity == pytest.approx(0.0, abs=1e-8 * abs(gravity))
+
+
+def test_hydraulic_stiffness_is_finite_difference_of_closed_valve_torque():
+    # Closed valve: moving the joint by d(theta) moves the piston by dx and changes the chamber
+    # pressures by dp_a = -beta A_a dx / V_a, dp_b = +beta A_b dx / V_b. Starting from pressures
+    # with zero net force (so the moment arm's own change does not contribute), the torque
+    # changes by -k d(theta) with k the hydraulic stiffness.
+    beta = 1.2e9
+    for theta in (-0.15, 0.0, 0.1, 0.25):
+        x0 = physics.piston_position(ARM, CYL, theta)
+        v_a = A_A * x0 + 1e-3
+        v_b = A_B * (1.22 - x0) + 1e-3
+        p_a0 = 6.0e6
+        p_b0 = p_a0 * A_A / A_B
+
+        def torque(th, x0=x0, v_a=v_a, v_b=v_b, p_a0=p_a0, p_b0=p_b0):
+            dx = physics.piston_position(ARM, CYL, th) - x0
+            p_a = p_a0 - beta * A_A * dx / v_a
+            p_b = p_b0 + beta * A_B * dx / v_b
+            return 2 * physics.moment_arm(ARM, th) * (p_a * A_A - p_b * A_B)
+
+        h = 1e-6
+        k_fd = -(torque(theta + h) - torque(theta - h)) / (2 * h)
+        assert physics.hydraulic_stiffness(ARM, CYL, theta) == pytest.approx(k_fd, rel=1e-6)
+        # Spring of stiffness beta A^2 / V per chamber at the piston.
+        j = physics.moment_arm(ARM, theta)
+        assert physics.hydraulic_stiffness(ARM, CYL, theta) == pytest.approx(
+            2 * j**2 * beta * (A_A**2 / v_a + A_B**2 / v_b), rel=1e-12)
+
+
+def test_joint_torque_sums_cylinders():
+    theta, force = 0.05, -4.0e4
+    assert physics.joint_torque(ARM, CYL, theta, force) == pytest.approx(
+        2 * physics.moment_arm(ARM, theta) * force, rel=1e-14)
