@@ -309,7 +309,7 @@ class ArmParams:
 
     edge_position_in_arm_m: list[float] = field(default_factory=lambda: [3.35, -0.62])
     """Blade cutting edge position [x, z] in the arm frame: 3.15 m ahead of the body origin and
-    at ground level when theta1 = 0."""
+    3 cm above the ground when theta1 = 0."""
 
     l11_m: float = 2.30
     """L11 of eqs. (2)-(3): joint 1 to the cylinder's body-side pin (on the radiator guard)."""

@@ -159,10 +159,18 @@ def valve_flows(valve: ValveParams, cylinder: CylinderParams, openings, p_a, p_b
     return q_a, q_b
 
 
-def limit_valve_flow(cylinder: CylinderParams, p):
-    """Flow into one chamber through its make-up check valve and its port relief valve (m^3/s)."""
-    makeup = cylinder.makeup_conductance_m3_s_pa * _positive_part(cylinder.return_pressure_pa - p)
-    relief = cylinder.relief_conductance_m3_s_pa * _positive_part(p - cylinder.relief_pressure_pa)
+def limit_valve_flow(cylinder: CylinderParams, p, smoothing_pa=0.0):
+    """Flow into one chamber through its make-up check valve and its port relief valve (m^3/s).
+
+    Both open linearly past their cracking pressure; smoothing_pa > 0 rounds that corner
+    (softplus of that width), for the prediction model.
+    """
+    def opening(a):
+        return _positive_part(a) if smoothing_pa == 0.0 else smoothing_pa * _softplus(
+            a / smoothing_pa)
+
+    makeup = cylinder.makeup_conductance_m3_s_pa * opening(cylinder.return_pressure_pa - p)
+    relief = cylinder.relief_conductance_m3_s_pa * opening(p - cylinder.relief_pressure_pa)
     return makeup - relief
 
 
@@ -178,18 +186,21 @@ def chamber_volumes(cylinder: CylinderParams, x):
     return v_a, v_b
 
 
-def chamber_pressure_rates(cylinder: CylinderParams, q_a, q_b, x, x_dot, p_a, p_b):
+def chamber_pressure_rates(cylinder: CylinderParams, q_a, q_b, x, x_dot, p_a, p_b,
+                           limit_smoothing_pa=0.0):
     """Eqs. (9)-(10) with dead volumes: [dp_a/dt, dp_b/dt] in Pa/s for one cylinder.
 
     q_a, q_b are the total valve flows; each of the `count` cylinders receives its share.
     Make-up and relief valves act per chamber; at zero absolute pressure a chamber cannot fall
-    further (cavitation).
+    further (cavitation). limit_smoothing_pa is passed to `limit_valve_flow`.
     """
     n = cylinder.count
     v_a, v_b = chamber_volumes(cylinder, x)
     beta = cylinder.bulk_modulus_pa
-    dp_a = beta / v_a * (q_a / n + limit_valve_flow(cylinder, p_a) - cylinder.area_a_m2 * x_dot)
-    dp_b = beta / v_b * (q_b / n + limit_valve_flow(cylinder, p_b) + cylinder.area_b_m2 * x_dot)
+    limit_a = limit_valve_flow(cylinder, p_a, limit_smoothing_pa)
+    limit_b = limit_valve_flow(cylinder, p_b, limit_smoothing_pa)
+    dp_a = beta / v_a * (q_a / n + limit_a - cylinder.area_a_m2 * x_dot)
+    dp_b = beta / v_b * (q_b / n + limit_b + cylinder.area_b_m2 * x_dot)
     dp_a = np.where((np.real(p_a) <= 0.0) & (np.real(dp_a) < 0.0), 0.0, dp_a)
     dp_b = np.where((np.real(p_b) <= 0.0) & (np.real(dp_b) < 0.0), 0.0, dp_b)
     return dp_a, dp_b

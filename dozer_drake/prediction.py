@@ -11,6 +11,9 @@ Smooth approximations (model only; the plant keeps the exact forms):
 - the piecewise-linear opening tables (Fig. 3) -> corners rounded over `opening_smoothing` of
   spool travel (physics.table_opening), which also gives the deadband a small slope, so that the
   cost's gradient does not vanish when the whole plan sits inside the deadband;
+- the make-up and relief valves' cracking corners -> softplus over `limit_valve_smoothing_pa`
+  (the make-up valve does open in the model: lowering the blade quickly draws chamber A below
+  the return pressure);
 - sqrt(|dp|) of eq. (8) has the plant's laminar transition already (ValveParams).
 
 Exact gradients: the rollout is evaluated at complex inputs U + i h e_j, one batch row per
@@ -40,6 +43,8 @@ class ModelSmoothing:
     """Width of tanh(x_dot / w) replacing sign(x_dot) in eq. (12)."""
     opening_smoothing: float = 0.02
     """Spool travel over which the opening tables' corners are rounded."""
+    limit_valve_smoothing_pa: float = 0.05e6
+    """Pressure over which the make-up and relief valves' cracking corners are rounded."""
 
 
 class PredictionModel:
@@ -69,7 +74,8 @@ class PredictionModel:
         piston = physics.piston_position(arm, cyl, theta)
         piston_dot = physics.moment_arm(arm, theta) * theta_dot
         q_a, q_b = physics.valve_flows(valve, cyl, openings, p_a, p_b)
-        dp_a, dp_b = physics.chamber_pressure_rates(cyl, q_a, q_b, piston, piston_dot, p_a, p_b)
+        dp_a, dp_b = physics.chamber_pressure_rates(cyl, q_a, q_b, piston, piston_dot, p_a, p_b,
+                                                    self.smoothing.limit_valve_smoothing_pa)
         force = physics.cylinder_force(cyl, p_a, p_b, piston, piston_dot,
                                        self.smoothing.friction_velocity_m_s)
         tau = physics.joint_torque(arm, cyl, theta, force)

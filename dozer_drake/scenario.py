@@ -188,6 +188,9 @@ class Scenario:
     """Simulated time (s), in (0, 600]."""
     initial_theta1_rad: float = 0.0
     """Joint 1 angle at t = 0; it must lie inside the stroke's joint range."""
+    start_on_reference: bool = False
+    """With the NMPC: start joint 1 where the blade edge is on its reference at t = 0 (the
+    inverse kinematics replaces initial_theta1_rad)."""
     initial_pressure_a_pa: float = 1.0e6
     """Piston-side pressure at t = 0 (Pa); the rod side starts at the pressure that holds the
     blade still."""
@@ -223,6 +226,8 @@ class Scenario:
                  "'nmpc' or 'test_law'", self.controller)
         if self.controller == "nmpc":
             self._check_reach(lo, hi)
+            if self.start_on_reference:
+                self.initial_theta1_rad = self.theta1_on_reference()
         cyl = self.plant.cylinder
         _require(cyl.return_pressure_pa <= self.initial_pressure_a_pa < cyl.supply_pressure_pa,
                  "Scenario.initial_pressure_a_pa",
@@ -237,6 +242,23 @@ class Scenario:
                  "a pressure whose holding rod-side pressure lies in [return_pressure_pa, "
                  f"relief_pressure_pa) (it needs p_b = {p_b:.4g} Pa)", self.initial_pressure_a_pa)
 
+
+    def theta1_on_reference(self) -> float:
+        """Joint 1 angle that puts the edge on its reference at t = 0, body at its t = 0 pose."""
+        from dozer_drake.body_motion import body_pose_trajectory
+        from dozer_drake.kinematics import edge_in_world, joint_angle_for_edge_elevation
+        from dozer_drake.previewer import DesiredElevation
+
+        m = self.body_motion
+        pose = body_pose_trajectory(m.times_s, m.x_m, m.z_m, m.pitch_rad).value(0.0).ravel()
+        ref = self.reference
+        desired = DesiredElevation(ref.domain, ref.at, ref.elevation_m)
+        theta = self.initial_theta1_rad
+        for _ in range(5):  # the edge's world x depends on theta1 (space domain)
+            edge_x = edge_in_world(self.plant.arm, pose, theta)[0]
+            theta = float(joint_angle_for_edge_elevation(
+                self.plant.arm, pose, desired.at_edge(0.0, edge_x)[0])[0])
+        return theta
 
     def _check_reach(self, lo: float, hi: float) -> None:
         """Every desired elevation must be reachable within the stroke from the body's heights
