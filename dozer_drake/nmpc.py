@@ -207,7 +207,7 @@ class NmpcController(LeafSystem):
         self.settings = settings
         smoothing = ModelSmoothing(settings.friction_smoothing_m_s, settings.opening_smoothing)
         self.model = PredictionModel(model_params, settings.sample_time_s, settings.substeps,
-                                     smoothing)
+                                     smoothing, settings.model_backend)
         self.problem = NmpcProblem(self.model, settings, joint_range)
         self._prog, self._z, self._box = self.problem.make_program()
         self._solver, self._options = make_solver(settings)

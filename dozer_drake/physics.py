@@ -17,11 +17,14 @@ Decisions at the physical limits (the paper does not model them):
 - End of stroke: the chamber volumes use the piston position clipped to the stroke, and a stiff
   one-sided spring-damper end stop acts on the piston beyond 0 or x_max.
 
-The functions are complex-step safe: every comparison looks at real parts, and every kink is a
-selection (`np.where`), so the NMPC can differentiate them exactly by evaluating them at complex
-arguments (the imaginary part carries the derivative, see `dozer_drake.prediction`). The few
-non-analytic exact forms (a table's linear interpolation, sign(dp), sign(x_dot)) have smooth
-variants selected by a parameter, for the prediction model only.
+The functions are complex-step safe: every comparison looks at real parts (`.real`), and every
+kink is a multiplication by a comparison's 0/1 result, so the NMPC can differentiate them
+exactly by evaluating them at complex arguments (the imaginary part carries the derivative, see
+`dozer_drake.prediction`). The few non-analytic exact forms (a table's linear interpolation,
+sign(dp), sign(x_dot)) have smooth variants selected by a parameter, for the prediction model.
+The functions the prediction model calls are also written so that numba can compile them
+unchanged for scalar arguments, with parameters given as namedtuples carrying the same field
+names (`dozer_drake.compiled`): one source for the plant, the numpy model and the compiled one.
 """
 
 from __future__ import annotations
@@ -39,17 +42,19 @@ from dozer_drake.parameters import (
 
 def _positive_part(a):
     """max(a, 0), complex-step safe."""
-    return np.where(np.real(a) > 0.0, a, 0.0)
+    return a * (a.real > 0.0)
 
 
 def _negative_part(a):
     """min(a, 0), complex-step safe."""
-    return np.where(np.real(a) < 0.0, a, 0.0)
+    return a * (a.real < 0.0)
 
 
-def _softplus(a):
-    """log(1 + e^a) without overflow, analytic (complex-step safe)."""
-    return np.where(np.real(a) > 30.0, a, np.log1p(np.exp(np.where(np.real(a) > 30.0, 0.0, a))))
+def _smooth_ramp(a, width):
+    """A smooth max(a, 0): (a + sqrt(a^2 + w^2)) / 2, analytic (complex-step safe). It differs
+    from the ramp by at most w/2 (at a = 0) and its slope decays as w^2 / (4 a^2) away from the
+    corner; one square root is much cheaper than exp and log in the compiled rollout."""
+    return 0.5 * (a + np.sqrt(a * a + width * width))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -71,7 +76,8 @@ def table_opening(table: OpeningTable, s, smoothing=0.0):
     """
     if smoothing == 0.0:
         return np.interp(np.real(s), table.spool_position, table.opening, left=0.0)
-    return smooth_opening(opening_corners(table), s, smoothing)
+    knots, slope_changes = opening_corners(table)
+    return smooth_opening(knots, slope_changes, s, smoothing)
 
 
 def opening_corners(table: OpeningTable):
@@ -82,45 +88,27 @@ def opening_corners(table: OpeningTable):
     return knots, np.diff(np.concatenate([[0.0], slopes, [0.0]]))
 
 
-def smooth_opening(corners, s, smoothing):
-    """The table with each ramp max(s - s_i, 0) replaced by w softplus((s - s_i) / w): analytic,
-    equal to the table away from its corners, with a small non-zero slope in the deadband.
-    corners may stack several tables (leading axis), matched by the leading axis of s."""
-    knots, slope_changes = corners
-    s = np.asarray(s)[..., None]
-    return np.sum(slope_changes * smoothing * _softplus((s - knots) / smoothing), axis=-1)
+def smooth_opening(knots, slope_changes, s, smoothing):
+    """The table of `opening_corners` with each ramp max(s - s_i, 0) replaced by
+    `_smooth_ramp` of width w: analytic, close to the table away from its corners, and with a
+    small non-zero slope in the deadband."""
+    total = 0.0 * s
+    for i in range(knots.shape[0]):
+        total = total + slope_changes[i] * _smooth_ramp(s - knots[i], smoothing)
+    return total
 
 
-def path_openings(valve: ValveParams, x_v, smoothing=0.0, corners=None):
+def path_openings(valve: ValveParams, x_v, smoothing=0.0):
     """Openings [eps_PA, eps_PB, eps_AT, eps_BT] of the four flow paths at spool position x_v.
 
     P->A and B->T open for x_v > 0 (cylinder extends, blade down); P->B and A->T for x_v < 0.
-    `corners` may carry `valve_corners(valve)` precomputed, for speed when smoothing > 0.
     """
-    if smoothing > 0.0:
-        knots, changes = valve_corners(valve) if corners is None else corners
-        shape = (4,) + (1,) * np.ndim(x_v)
-        stacked = (knots.reshape(shape + knots.shape[-1:]),
-                   changes.reshape(shape + changes.shape[-1:]))
-        return smooth_opening(stacked, np.array([1.0, -1.0, -1.0, 1.0]).reshape(shape) * x_v,
-                              smoothing)
     return np.array([
         table_opening(valve.table_pa, x_v, smoothing),
         table_opening(valve.table_pb, -x_v, smoothing),
         table_opening(valve.table_at, -x_v, smoothing),
         table_opening(valve.table_bt, x_v, smoothing),
     ])
-
-
-def valve_corners(valve: ValveParams):
-    """`opening_corners` of the four tables [PA, PB, AT, BT], padded to a common length and
-    stacked as (4 x K) so that `smooth_opening` evaluates all four at once."""
-    tables = [valve.table_pa, valve.table_pb, valve.table_at, valve.table_bt]
-    pairs = [opening_corners(t) for t in tables]
-    size = max(k.size for k, _ in pairs)
-    knots = np.array([np.pad(k, (0, size - k.size), constant_values=1.0) for k, _ in pairs])
-    changes = np.array([np.pad(c, (0, size - c.size)) for _, c in pairs])
-    return knots, changes
 
 
 # ---------------------------------------------------------------------------------------------
@@ -135,8 +123,8 @@ def signed_sqrt(dp, transition_pa=0.0):
     exact root's infinite slope at dp = 0 makes the pressure equations infinitely stiff when a
     chamber reaches the supply or return pressure. transition_pa = 0 gives the exact eq. (8).
     """
-    if np.all(transition_pa == 0.0):
-        return np.sign(dp) * np.sqrt(np.abs(dp))
+    if transition_pa == 0.0:
+        return np.sign(dp.real) * np.sqrt(np.abs(dp))
     return dp / np.sqrt(np.sqrt(dp * dp + transition_pa * transition_pa))
 
 
@@ -163,15 +151,17 @@ def limit_valve_flow(cylinder: CylinderParams, p, smoothing_pa=0.0):
     """Flow into one chamber through its make-up check valve and its port relief valve (m^3/s).
 
     Both open linearly past their cracking pressure; smoothing_pa > 0 rounds that corner
-    (softplus of that width), for the prediction model.
+    (`_smooth_ramp` of that width), for the prediction model.
     """
-    def opening(a):
-        return _positive_part(a) if smoothing_pa == 0.0 else smoothing_pa * _softplus(
-            a / smoothing_pa)
-
-    makeup = cylinder.makeup_conductance_m3_s_pa * opening(cylinder.return_pressure_pa - p)
-    relief = cylinder.relief_conductance_m3_s_pa * opening(p - cylinder.relief_pressure_pa)
-    return makeup - relief
+    below_return = cylinder.return_pressure_pa - p
+    above_relief = p - cylinder.relief_pressure_pa
+    if smoothing_pa == 0.0:
+        makeup, relief = _positive_part(below_return), _positive_part(above_relief)
+    else:
+        makeup = _smooth_ramp(below_return, smoothing_pa)
+        relief = _smooth_ramp(above_relief, smoothing_pa)
+    return (cylinder.makeup_conductance_m3_s_pa * makeup
+            - cylinder.relief_conductance_m3_s_pa * relief)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -201,8 +191,8 @@ def chamber_pressure_rates(cylinder: CylinderParams, q_a, q_b, x, x_dot, p_a, p_
     limit_b = limit_valve_flow(cylinder, p_b, limit_smoothing_pa)
     dp_a = beta / v_a * (q_a / n + limit_a - cylinder.area_a_m2 * x_dot)
     dp_b = beta / v_b * (q_b / n + limit_b + cylinder.area_b_m2 * x_dot)
-    dp_a = np.where((np.real(p_a) <= 0.0) & (np.real(dp_a) < 0.0), 0.0, dp_a)
-    dp_b = np.where((np.real(p_b) <= 0.0) & (np.real(dp_b) < 0.0), 0.0, dp_b)
+    dp_a = dp_a * (1.0 - (p_a.real <= 0.0) * (dp_a.real < 0.0))  # cavitation: no lower
+    dp_b = dp_b * (1.0 - (p_b.real <= 0.0) * (dp_b.real < 0.0))
     return dp_a, dp_b
 
 
@@ -228,7 +218,7 @@ def end_stop_force(cylinder: CylinderParams, x, x_dot):
     below = _negative_part(x)  # < 0 when pushed past full retraction
     above = _positive_part(x - c.stroke_m)  # > 0 when pushed past full extension
     spring = -c.end_stop_stiffness_n_m * (below + above)
-    outside = (np.real(x) < 0.0) | (np.real(x) > c.stroke_m)
+    outside = (x.real < 0.0) | (x.real > c.stroke_m)
     damper = -c.end_stop_damping_n_s_m * x_dot * outside
     return spring + damper
 

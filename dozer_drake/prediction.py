@@ -9,9 +9,9 @@ Discretisation: classic RK4 with `substeps` steps per sample Ts, the input held 
 Smooth approximations (model only; the plant keeps the exact forms):
 - sign(x_dot) in the friction (eq. 12) -> tanh(x_dot / friction_velocity_m_s);
 - the piecewise-linear opening tables (Fig. 3) -> corners rounded over `opening_smoothing` of
-  spool travel (physics.table_opening), which also gives the deadband a small slope, so that the
-  cost's gradient does not vanish when the whole plan sits inside the deadband;
-- the make-up and relief valves' cracking corners -> softplus over `limit_valve_smoothing_pa`
+  spool travel (smooth_opening), which also gives the deadband a small slope, so that
+  the cost's gradient does not vanish when the whole plan sits inside the deadband;
+- the make-up and relief valves' cracking corners -> rounded over `limit_valve_smoothing_pa`
   (the make-up valve does open in the model: lowering the blade quickly draws chamber A below
   the return pressure);
 - sqrt(|dp|) of eq. (8) has the plant's laminar transition already (ValveParams).
@@ -21,16 +21,34 @@ decision variable. With h = 1e-30 the imaginary part divided by h is the derivat
 discrete-time map to machine precision (complex-step differentiation: no subtraction, hence no
 truncation or cancellation error). It is forward sensitivity analysis through every RK4 stage
 and substep, carried out by the same code that computes the values.
+
+`lumped_dynamics` and `rk4_sample` work on the six state components one by one, so the same
+code runs on numpy arrays (a batch of rollouts, here) and, compiled by numba, on scalars
+(`dozer_drake.compiled`).
 """
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
 
-from dozer_drake import physics
 from dozer_drake.parameters import MachineParams
+
+# Imported by name so that `dozer_drake.compiled` can hand numba the compiled twins.
+from dozer_drake.physics import (
+    chamber_pressure_rates,
+    cylinder_force,
+    joint_acceleration,
+    joint_torque,
+    moment_arm,
+    opening_corners,
+    piston_position,
+    smooth_opening,
+    spool_acceleration,
+    valve_flows,
+)
 
 PA_PER_MPA = 1.0e6
 COMPLEX_STEP = 1.0e-30
@@ -41,60 +59,122 @@ STATE_NAMES = ("theta1_rad", "theta1_dot_rad_s", "p_a_mpa", "p_b_mpa", "x_v", "x
 class ModelSmoothing:
     friction_velocity_m_s: float = 0.005
     """Width of tanh(x_dot / w) replacing sign(x_dot) in eq. (12)."""
-    opening_smoothing: float = 0.02
+    opening_smoothing: float = 0.01
     """Spool travel over which the opening tables' corners are rounded."""
     limit_valve_smoothing_pa: float = 0.05e6
     """Pressure over which the make-up and relief valves' cracking corners are rounded."""
 
 
+ModelConstants = namedtuple("ModelConstants", [
+    "valve", "cylinder", "arm",
+    "knots_pa", "changes_pa", "knots_pb", "changes_pb",
+    "knots_at", "changes_at", "knots_bt", "changes_bt",
+    "friction_velocity_m_s", "opening_smoothing", "limit_valve_smoothing_pa"])
+"""Everything `lumped_dynamics` reads: the parameters (dataclasses, or namedtuples with the same
+field names for numba), the opening tables as corners, and the smoothing widths."""
+
+
+def model_constants(params: MachineParams, smoothing: ModelSmoothing, valve=None, cylinder=None,
+                    arm=None) -> ModelConstants:
+    v = params.valve
+    corners = [opening_corners(t) for t in (v.table_pa, v.table_pb, v.table_at,
+                                                   v.table_bt)]
+    return ModelConstants(
+        valve or params.valve, cylinder or params.cylinder, arm or params.arm,
+        *[array for pair in corners for array in pair],
+        smoothing.friction_velocity_m_s, smoothing.opening_smoothing,
+        smoothing.limit_valve_smoothing_pa)
+
+
+def lumped_dynamics(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_ext, pitch):
+    """Continuous-time f(x, u) of eqs. (1)-(12), component by component (returns a 6-tuple)."""
+    valve, cyl, arm = c.valve, c.cylinder, c.arm
+    p_a, p_b = p_a_mpa * PA_PER_MPA, p_b_mpa * PA_PER_MPA
+    w = c.opening_smoothing
+    openings = (smooth_opening(c.knots_pa, c.changes_pa, x_v, w),
+                smooth_opening(c.knots_pb, c.changes_pb, -x_v, w),
+                smooth_opening(c.knots_at, c.changes_at, -x_v, w),
+                smooth_opening(c.knots_bt, c.changes_bt, x_v, w))
+    piston = piston_position(arm, cyl, theta)
+    piston_dot = moment_arm(arm, theta) * theta_dot
+    q_a, q_b = valve_flows(valve, cyl, openings, p_a, p_b)
+    dp_a, dp_b = chamber_pressure_rates(cyl, q_a, q_b, piston, piston_dot, p_a, p_b,
+                                                c.limit_valve_smoothing_pa)
+    force = cylinder_force(cyl, p_a, p_b, piston, piston_dot, c.friction_velocity_m_s)
+    tau = joint_torque(arm, cyl, theta, force)
+    theta_ddot = joint_acceleration(arm, tau, theta, tau_ext, pitch)
+    x_v_ddot = spool_acceleration(valve, x_v, x_v_dot, u)
+    return (theta_dot, theta_ddot, dp_a / PA_PER_MPA, dp_b / PA_PER_MPA, x_v_dot, x_v_ddot)
+
+
+def _axpy(x, a, k):
+    return (x[0] + a * k[0], x[1] + a * k[1], x[2] + a * k[2], x[3] + a * k[3],
+            x[4] + a * k[4], x[5] + a * k[5])
+
+
+def rk4_sample(c, x, u, tau_ext, pitch, step, substeps):
+    """f_d: `substeps` classic RK4 steps of length `step` with u held; x is a 6-tuple."""
+    for _ in range(substeps):
+        k1 = lumped_dynamics(c, x[0], x[1], x[2], x[3], x[4], x[5], u, tau_ext, pitch)
+        x2 = _axpy(x, 0.5 * step, k1)
+        k2 = lumped_dynamics(c, x2[0], x2[1], x2[2], x2[3], x2[4], x2[5], u, tau_ext, pitch)
+        x3 = _axpy(x, 0.5 * step, k2)
+        k3 = lumped_dynamics(c, x3[0], x3[1], x3[2], x3[3], x3[4], x3[5], u, tau_ext, pitch)
+        x4 = _axpy(x, step, k3)
+        k4 = lumped_dynamics(c, x4[0], x4[1], x4[2], x4[3], x4[4], x4[5], u, tau_ext, pitch)
+        x = (x[0] + step / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+             x[1] + step / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+             x[2] + step / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+             x[3] + step / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+             x[4] + step / 6.0 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+             x[5] + step / 6.0 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]))
+    return x
+
+
 class PredictionModel:
-    """f_d of eq. (13): x_{k+1} = f_d(x_k, u_k), and rollouts over the horizon."""
+    """f_d of eq. (13): x_{k+1} = f_d(x_k, u_k), and rollouts over the horizon.
+
+    backend "numpy" evaluates the batch of complex-step rollouts with numpy; "numba" runs the
+    same functions compiled (see dozer_drake.compiled), about two orders of magnitude faster.
+    """
 
     def __init__(self, params: MachineParams, sample_time_s: float, substeps: int,
-                 smoothing: ModelSmoothing = ModelSmoothing()):
+                 smoothing: ModelSmoothing = ModelSmoothing(), backend: str = "numpy"):
         self.params = params
         self.sample_time_s = float(sample_time_s)
         self.substeps = int(substeps)
         self.smoothing = smoothing
-        self._corners = physics.valve_corners(params.valve)
+        self.constants = model_constants(params, smoothing)
         self.tau_ext_n_m = 0.0
         """External joint torque of eq. (1), constant over the horizon (0 in the paper)."""
         self.body_pitch_rad = 0.0
         """Body pitch used in the gravity term (0 in the paper's eq. 1)."""
+        if backend not in ("numpy", "numba"):
+            raise ValueError(f"backend = {backend!r}: accepted 'numpy' or 'numba'")
+        self.backend = backend
+        self._compiled = None
+        if backend == "numba":
+            from dozer_drake.compiled import CompiledRollout
+
+            self._compiled = CompiledRollout(params, smoothing)
+
+    @property
+    def _step(self) -> float:
+        return self.sample_time_s / self.substeps
 
     def dynamics(self, x, u):
         """Continuous-time xdot = f(x, u) for states x of shape (..., 6) (real or complex)."""
-        p = self.params
-        arm, cyl, valve = p.arm, p.cylinder, p.valve
-        theta, theta_dot = x[..., 0], x[..., 1]
-        p_a, p_b = x[..., 2] * PA_PER_MPA, x[..., 3] * PA_PER_MPA
-        x_v, x_v_dot = x[..., 4], x[..., 5]
-        openings = physics.path_openings(valve, x_v, self.smoothing.opening_smoothing,
-                                         self._corners)
-        piston = physics.piston_position(arm, cyl, theta)
-        piston_dot = physics.moment_arm(arm, theta) * theta_dot
-        q_a, q_b = physics.valve_flows(valve, cyl, openings, p_a, p_b)
-        dp_a, dp_b = physics.chamber_pressure_rates(cyl, q_a, q_b, piston, piston_dot, p_a, p_b,
-                                                    self.smoothing.limit_valve_smoothing_pa)
-        force = physics.cylinder_force(cyl, p_a, p_b, piston, piston_dot,
-                                       self.smoothing.friction_velocity_m_s)
-        tau = physics.joint_torque(arm, cyl, theta, force)
-        theta_ddot = physics.joint_acceleration(arm, tau, theta, self.tau_ext_n_m,
-                                                self.body_pitch_rad)
-        x_v_ddot = physics.spool_acceleration(valve, x_v, x_v_dot, u)
-        return np.stack([theta_dot, theta_ddot, dp_a / PA_PER_MPA, dp_b / PA_PER_MPA, x_v_dot,
-                         x_v_ddot], axis=-1)
+        x = np.asarray(x)
+        rates = lumped_dynamics(self.constants, *[x[..., i] for i in range(6)], u,
+                                self.tau_ext_n_m, self.body_pitch_rad)
+        return np.stack(np.broadcast_arrays(*rates), axis=-1)
 
     def step(self, x, u):
         """f_d: one sample Ts of RK4 substeps with the input u held."""
-        h = self.sample_time_s / self.substeps
-        for _ in range(self.substeps):
-            k1 = self.dynamics(x, u)
-            k2 = self.dynamics(x + 0.5 * h * k1, u)
-            k3 = self.dynamics(x + 0.5 * h * k2, u)
-            k4 = self.dynamics(x + h * k3, u)
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return x
+        x = np.asarray(x)
+        state = rk4_sample(self.constants, tuple(x[..., i] for i in range(6)), u,
+                           self.tau_ext_n_m, self.body_pitch_rad, self._step, self.substeps)
+        return np.stack(np.broadcast_arrays(*state), axis=-1)
 
     def rollout(self, x0, inputs, horizon: int):
         """States x_1 .. x_horizon (horizon x 6) from x0 under inputs u_0 .. u_{Nc-1}, the last
@@ -111,6 +191,10 @@ class PredictionModel:
     def rollout_with_sensitivity(self, x0, inputs, horizon: int):
         """States (horizon x 6) and their exact derivatives d x_k / d u_j (horizon x 6 x Nc)."""
         inputs = np.asarray(inputs, dtype=float)
+        if self._compiled is not None:
+            return self._compiled.rollout_with_sensitivity(
+                np.asarray(x0, dtype=float), inputs, horizon, self._step, self.substeps,
+                self.tau_ext_n_m, self.body_pitch_rad)
         nc = inputs.size
         perturbed = inputs[None, :] + 1j * COMPLEX_STEP * np.eye(nc)
         x0 = np.broadcast_to(np.asarray(x0, dtype=complex), (nc, 6))

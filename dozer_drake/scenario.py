@@ -135,7 +135,7 @@ class Nmpc:
     """RK4 substeps of the prediction model per Ts, in [1, 100]."""
     friction_smoothing_m_s: float = 0.005
     """Width of the tanh replacing sign() in the model's friction (m/s, > 0)."""
-    opening_smoothing: float = 0.02
+    opening_smoothing: float = 0.01
     """Spool travel over which the model's opening tables are rounded (> 0)."""
     cost_scale: float = 1.0e3
     """Constant factor on the cost (same minimiser; values near one for the tolerances)."""
@@ -143,6 +143,9 @@ class Nmpc:
     """Solver iteration limit per solve (SNOPT major iterations, IPOPT iterations)."""
     optimality_tolerance: float = 1.0e-6
     """SNOPT major optimality tolerance / IPOPT tol."""
+    model_backend: str = "numba"
+    """How the prediction model runs: "numba" (compiled) or "numpy" (the reference). Both
+    evaluate the same functions."""
     ik_iterations: int = 0
     """Refinements of the edge's world x in the space-domain preview (0: the paper's blade pose
     held from the start of the horizon)."""
@@ -168,6 +171,8 @@ class Nmpc:
                  "an integer in [1, 100]", self.substeps)
         _require(isinstance(self.max_iterations, int) and self.max_iterations >= 1,
                  "Nmpc.max_iterations", "an integer >= 1", self.max_iterations)
+        _require(self.model_backend in ("numba", "numpy"), "Nmpc.model_backend",
+                 "'numba' or 'numpy'", self.model_backend)
         _require(isinstance(self.ik_iterations, int) and 0 <= self.ik_iterations <= 10,
                  "Nmpc.ik_iterations", "an integer in [0, 10]", self.ik_iterations)
 
