@@ -210,7 +210,14 @@ class NmpcController(LeafSystem):
                                      smoothing, settings.model_backend)
         self.problem = NmpcProblem(self.model, settings, joint_range)
         self._prog, self._z, self._box = self.problem.make_program()
-        self._solver, self._options = make_solver(settings)
+        self._peer = None
+        if settings.solver == "casadi-ipopt":
+            # The benchmark's peer: the identical OCP in CasADi (optional extra, `.[bench]`).
+            from dozer_drake.casadi_peer import CasadiOcp
+
+            self._peer = CasadiOcp(model_params, settings, joint_range, smoothing)
+        else:
+            self._solver, self._options = make_solver(settings)
         self.solve_log = SolveLog()
         self.DeclareVectorInputPort("state", 6)
         self.DeclareVectorInputPort("reference", settings.prediction_horizon)
@@ -229,13 +236,20 @@ class NmpcController(LeafSystem):
         if np.all(np.isfinite(state)) and np.all(np.isfinite(reference)):
             self.model.tau_ext_n_m = float(tau_ext)
             try:
-                self.problem.set_problem(model_state(*state), reference, warm)
-                self.problem.update_box(self._box)
-                result = self._solver.Solve(self._prog, np.zeros(warm.size), self._options)
-                plan = self.problem.inputs_from(result.GetSolution(self._z))
-                success = result.is_success() and bool(np.all(np.isfinite(plan)))
-                status = result.get_solution_result().name
-                cost = result.get_optimal_cost() if success else np.nan
+                if self._peer is not None:
+                    plan, success, status, cost, evaluations = self._peer.solve(
+                        model_state(*state), reference, warm, float(tau_ext),
+                        self.model.body_pitch_rad)
+                    self.problem.evaluations = evaluations
+                    success = success and bool(np.all(np.isfinite(plan)))
+                else:
+                    self.problem.set_problem(model_state(*state), reference, warm)
+                    self.problem.update_box(self._box)
+                    result = self._solver.Solve(self._prog, np.zeros(warm.size), self._options)
+                    plan = self.problem.inputs_from(result.GetSolution(self._z))
+                    success = result.is_success() and bool(np.all(np.isfinite(plan)))
+                    status = result.get_solution_result().name
+                    cost = result.get_optimal_cost() if success else np.nan
             except (RuntimeError, np.linalg.LinAlgError) as error:  # must not stop the machine
                 status = f"exception: {error}"
         fallback = not success

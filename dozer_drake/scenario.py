@@ -116,7 +116,8 @@ class Nmpc:
     """The NMPC of paper Sec. III and its previewer (Sec. IV). Defaults are the paper's."""
 
     solver: str = "snopt"
-    """"snopt" or "ipopt"."""
+    """"snopt" or "ipopt" (through Drake's MathematicalProgram), or "casadi-ipopt" (the
+    benchmark's peer: the same OCP in CasADi, needs the `bench` extra)."""
     sample_time_s: float = 0.04
     """Ts, in [0.005, 0.5] s."""
     prediction_horizon: int = 10
@@ -151,8 +152,8 @@ class Nmpc:
     held from the start of the horizon)."""
 
     def __post_init__(self):
-        _require(self.solver in ("snopt", "ipopt"), "Nmpc.solver", "'snopt' or 'ipopt'",
-                 self.solver)
+        _require(self.solver in ("snopt", "ipopt", "casadi-ipopt"), "Nmpc.solver",
+                 "'snopt', 'ipopt' or 'casadi-ipopt'", self.solver)
         _require(0.005 <= self.sample_time_s <= 0.5, "Nmpc.sample_time_s", "[0.005, 0.5] s",
                  self.sample_time_s)
         _require(isinstance(self.prediction_horizon, int) and 2 <= self.prediction_horizon <= 100,
