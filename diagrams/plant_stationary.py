@@ -1,18 +1,13 @@
 """The open-loop plant with the PD test law, machine standing still.
 
-Writes scenario.yaml, timeseries.npz, summary.json and figures into --out (default
-out/plant_stationary); with --meshcat also meshcat.html, a recording that plays offline.
+Same code path as `dozer-drake run plant_stationary`: writes metrics.json, the figures, the time
+series and scenario.yaml into --out (default out/plant_stationary); --meshcat also records
+meshcat.html.
 """
 
-import argparse
+import sys
 
-from dozer_drake.outputs import run_to_folder
-
-SCENARIO = "plant_stationary"
+from dozer_drake.cli import main
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=f"out/{SCENARIO}", help="output folder")
-    parser.add_argument("--meshcat", action="store_true", help="record a Meshcat animation")
-    args = parser.parse_args()
-    print(run_to_folder(SCENARIO, args.out, use_meshcat=args.meshcat).report())
+    sys.exit(main(["run", "plant_stationary", *sys.argv[1:]]))

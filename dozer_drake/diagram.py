@@ -7,7 +7,6 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     Adder,
-    ConstantVectorSource,
     LogVectorOutput,
     MatrixGain,
     Multiplexer,
@@ -18,6 +17,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from dozer_drake import physics
 from dozer_drake.body_motion import BodyMotionSource, body_pose_trajectory
 from dozer_drake.hydraulics import CylinderHydraulics
+from dozer_drake.load_observer import LoadObserver
 from dozer_drake.nmpc import NmpcController
 from dozer_drake.plant import (
     BladeEdgeSensor,
@@ -43,17 +43,22 @@ LOGGED_OUTPUTS = {
     "body_pose": ("body_pose", "y0"),
     "edge_position": ("edge_sensor", "edge_position"),
     "edge_force": ("edge_load", "y0"),
+    "edge_generalized_force": ("edge_force_to_generalized", "generalized_force"),
 }
 CONTROLLER_LOGGED_OUTPUTS = {
     "test_law": {"joint_reference": ("joint_reference", "y0")},
     "nmpc": {"reference_now": ("previewer", "reference_now"),
              "preview": ("previewer", "preview")},
 }
+OBSERVER_LOGGED_OUTPUTS = {"tau_ext_estimate": ("load_observer", "tau_ext")}
 
 
 def logged_outputs(scenario: Scenario) -> dict[str, tuple[str, str]]:
     """Every signal the diagram of this scenario logs."""
-    return LOGGED_OUTPUTS | CONTROLLER_LOGGED_OUTPUTS[scenario.controller]
+    logged = LOGGED_OUTPUTS | CONTROLLER_LOGGED_OUTPUTS[scenario.controller]
+    if scenario.controller == "nmpc" and scenario.estimator.enabled:
+        logged |= OBSERVER_LOGGED_OUTPUTS
+    return logged
 
 
 def _selector(rows: list[int], size: int) -> np.ndarray:
@@ -178,8 +183,6 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, joint_st
     controller.set_name("controller")
     state = builder.AddSystem(Multiplexer([2, 2, 2]))
     state.set_name("measured_state")
-    tau_ext = builder.AddSystem(ConstantVectorSource([0.0]))
-    tau_ext.set_name("tau_ext_zero")
     builder.Connect(body_motion.GetOutputPort("pose"), previewer.GetInputPort("body_pose"))
     builder.Connect(body_motion.GetOutputPort("velocity"), previewer.GetInputPort("body_velocity"))
     builder.Connect(joint_state.get_output_port(), previewer.GetInputPort("joint_state"))
@@ -188,7 +191,21 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, joint_st
     builder.Connect(valve.GetOutputPort("spool"), state.get_input_port(2))
     builder.Connect(state.get_output_port(), controller.GetInputPort("state"))
     builder.Connect(previewer.GetOutputPort("preview"), controller.GetInputPort("reference"))
-    builder.Connect(tau_ext.get_output_port(), controller.GetInputPort("tau_ext"))
+    if settings.use_body_pitch:
+        pitch = builder.AddSystem(MatrixGain(_selector([2], 3)))
+        pitch.set_name("body_pitch")
+        builder.Connect(body_motion.GetOutputPort("pose"), pitch.get_input_port())
+        builder.Connect(pitch.get_output_port(), controller.GetInputPort("body_pitch"))
+    if scenario.estimator.enabled:
+        observer = builder.AddSystem(LoadObserver(scenario.model, scenario.estimator.bandwidth_rad_s,
+                                                  settings.friction_smoothing_m_s))
+        observer.set_name("load_observer")
+        builder.Connect(joint_state.get_output_port(), observer.GetInputPort("joint_state"))
+        builder.Connect(hydraulics.GetOutputPort("pressures"), observer.GetInputPort("pressures"))
+        for name in ("pose", "velocity", "acceleration"):
+            builder.Connect(body_motion.GetOutputPort(name), observer.GetInputPort(f"body_{name}"))
+        builder.Connect(observer.GetOutputPort("tau_unmodelled"),
+                        controller.GetInputPort("tau_ext"))
     return controller
 
 
@@ -212,3 +229,6 @@ def set_initial_state(diagram: Diagram, context: Context, scenario: Scenario) ->
                                          scenario.initial_pressure_a_pa, body_pitch=q[body_q[2]])
     hydraulics = diagram.GetSubsystemByName("hydraulics")
     hydraulics.set_pressures(hydraulics.GetMyMutableContextFromRoot(context), p_a, p_b)
+    if diagram.HasSubsystemNamed("load_observer"):
+        observer = diagram.GetSubsystemByName("load_observer")
+        observer.initialize(observer.GetMyMutableContextFromRoot(context))

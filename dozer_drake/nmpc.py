@@ -196,7 +196,10 @@ class NmpcController(LeafSystem):
       state: measured [theta1 (rad), theta1_dot (rad/s), p_a (Pa), p_b (Pa), x_v, x_v_dot (1/s)]
         (eq. 14).
       reference: theta1_ref at t_k + j Ts, j = 1..Np (rad), from ReferencePreviewer.
-      tau_ext: external joint torque for the prediction model (N m); 0 in the paper.
+      tau_ext: external joint torque for the prediction model (N m), held over the horizon;
+        optional (unconnected: 0, the paper's configuration).
+      body_pitch: body pitch for the model's gravity term (rad); optional (unconnected: 0, the
+        paper's level-body eq. 1).
     Output ports:
       command: the valve command u in [-1, 1], held between samples.
     Discrete state: the applied command (1) and the current plan (Nc).
@@ -222,6 +225,7 @@ class NmpcController(LeafSystem):
         self.DeclareVectorInputPort("state", 6)
         self.DeclareVectorInputPort("reference", settings.prediction_horizon)
         self.DeclareVectorInputPort("tau_ext", 1)
+        self.DeclareVectorInputPort("body_pitch", 1)
         command = self.DeclareDiscreteState(1)
         self._plan_index = self.DeclareDiscreteState(settings.control_horizon)
         self.DeclareStateOutputPort("command", command)
@@ -260,11 +264,16 @@ class NmpcController(LeafSystem):
                              self.problem.evaluations, float(cost), float(plan[0]), fallback)
         return plan, record
 
+    def _optional_input(self, context, name: str) -> float:
+        port = self.GetInputPort(name)
+        return float(port.Eval(context)[0]) if port.HasValue(context) else 0.0
+
     def _update(self, context, discrete_state):
+        self.model.body_pitch_rad = self._optional_input(context, "body_pitch")
         plan, record = self.solve(
             context.get_time(), self.GetInputPort("state").Eval(context),
             self.GetInputPort("reference").Eval(context),
-            self.GetInputPort("tau_ext").Eval(context)[0],
+            self._optional_input(context, "tau_ext"),
             context.get_discrete_state(self._plan_index).CopyToVector())
         self.solve_log.records.append(record)
         discrete_state.get_mutable_vector(0).SetAtIndex(0, plan[0])

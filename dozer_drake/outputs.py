@@ -1,23 +1,29 @@
 """Shipped scenarios and what a run leaves on disk.
 
 A run's folder holds everything needed to know what made it: ``scenario.yaml`` (every field the
-run used, machine parameters included, written by `dump_scenario`), ``timeseries.npz`` (every
-logged signal, raw SI units) and ``summary.json`` (timing and headline metrics). Figures and the
-Meshcat recording go next to them (see `run_to_folder`).
+run used, machine parameters and command-line overrides included, written by `dump_scenario`),
+``metrics.json`` (tracking, solve-time and timing metrics, see dozer_drake.metrics),
+``timeseries.npz`` and ``timeseries.csv`` (every logged signal in raw SI units, plus the world
+and joint errors), and for NMPC runs ``solves.csv`` (one row per solve). Figures and the Meshcat
+recording go next to them (see `run_to_folder`).
 """
 
 from __future__ import annotations
 
+import csv
+import dataclasses
 import json
-import math
 from dataclasses import dataclass, field
-from importlib import metadata, resources
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from pydrake.common.yaml import yaml_load
 
+from dozer_drake import metrics
+from dozer_drake.nmpc import SolveRecord
 from dozer_drake.scenario import Scenario, dump_scenario, load_scenario
-from dozer_drake.simulation import SimulationResult, simulate
+from dozer_drake.simulation import ProgressCallback, SimulationResult, simulate
 
 TIMESERIES_COLUMNS = {
     "time": ["t_s"],
@@ -29,8 +35,17 @@ TIMESERIES_COLUMNS = {
     "command": ["u"],
     "body_pose": ["x_m", "z_m", "pitch_rad"],
     "edge_position": ["x_m", "z_m"],
+    "edge_force": ["f_x_n", "f_z_n"],
+    "reference_now": ["theta1_ref_rad", "desired_edge_z_m"],
+    "preview": ["theta1_ref_k_rad"],
+    "world_desired_z": ["m"],
+    "world_error": ["m"],
+    "joint_error": ["rad"],
 }
-"""Column names (with units) of each array in timeseries.npz, rows being samples."""
+"""Column names (with units) of each array in timeseries.npz, rows being samples. `preview`
+has one column per step k = 1..Np of the horizon. The last three are derived (see
+dozer_drake.metrics): the desired world elevation of the edge, the world error edge_z -
+desired, and the joint error theta1 - theta1_ref."""
 
 
 def shipped_scenario_names() -> list[str]:
@@ -60,112 +75,140 @@ def resolve_scenario(name_or_path: str) -> Scenario:
     return load_scenario(filename=shipped_scenario_path(name_or_path))
 
 
-def joint_error(result: SimulationResult) -> np.ndarray:
-    """Joint 1 tracking error theta1_ref - theta1 (rad) at each logged sample."""
-    logs = result.logs
-    return logs["joint_reference"][:, 0] - logs["joint_state"][:, 0]
+def prepare_scenario(name_or_path: str | Scenario, solver: str | None = None) -> Scenario:
+    """The scenario to run: loaded by `resolve_scenario` (unless given), with the NMPC's solver
+    overridden by `solver` when given (a test-law scenario refuses a solver)."""
+    scenario = (name_or_path if isinstance(name_or_path, Scenario)
+                else resolve_scenario(name_or_path))
+    if solver is not None:
+        if scenario.controller != "nmpc":
+            raise ValueError(f"scenario {scenario.name!r} uses controller "
+                             f"{scenario.controller!r}: a solver applies to 'nmpc' only")
+        scenario = dataclasses.replace(scenario, nmpc=dataclasses.replace(scenario.nmpc,
+                                                                          solver=solver))
+    return scenario
 
 
-def _range(values: np.ndarray) -> list[float]:
-    return [float(np.min(values)), float(np.max(values))]
+def timeseries(result: SimulationResult) -> dict[str, np.ndarray]:
+    """The logged signals and the derived errors, as written to timeseries.npz."""
+    series = dict(result.logs)
+    series["world_desired_z"] = metrics.desired_world_elevation(result)[:, None]
+    series["world_error"] = metrics.world_error(result)[:, None]
+    series["joint_error"] = metrics.joint_error(result)[:, None]
+    return series
 
 
-def run_summary(result: SimulationResult) -> dict:
-    """Timing of the run and its headline metrics, JSON-ready."""
-    scenario, logs = result.scenario, result.logs
-    error = joint_error(result)
-    pressures_mpa = logs["pressures"] / 1e6
-    command = logs["command"][:, 0]
-    cylinder = scenario.plant.cylinder
-    wall = result.wall_time_s
-    return {
-        "scenario": scenario.name,
-        "scenario_file": "scenario.yaml",
-        "drake_version": _drake_version(),
-        "sim_duration_s": scenario.duration_s,
-        "wall_time_s": wall,
-        "realtime_factor": scenario.duration_s / wall if wall > 0 else math.inf,
-        "integrator": scenario.simulator.integration_scheme,
-        "integrator_steps": result.integrator_steps,
-        "log_samples": int(logs["time"].size),
-        "max_abs_joint_error_rad": float(np.max(np.abs(error))),
-        "rms_joint_error_rad": float(np.sqrt(np.mean(error**2))),
-        "pressure_a_range_mpa": _range(pressures_mpa[:, 0]),
-        "pressure_b_range_mpa": _range(pressures_mpa[:, 1]),
-        "supply_return_relief_mpa": [cylinder.supply_pressure_pa / 1e6,
-                                     cylinder.return_pressure_pa / 1e6,
-                                     cylinder.relief_pressure_pa / 1e6],
-        "max_abs_command": float(np.max(np.abs(command))),
-        "command_saturated_fraction": float(np.mean(np.abs(command) >= 1.0 - 1e-9)),
-        "piston_range_m": _range(logs["piston"][:, 0]),
-        "edge_elevation_range_m": _range(logs["edge_position"][:, 1]),
-        "timeseries_columns": TIMESERIES_COLUMNS,
-    }
+DERIVED_SERIES = ("world_desired_z", "world_error", "joint_error")
 
 
-def _drake_version() -> str:
-    try:
-        return metadata.version("drake")
-    except metadata.PackageNotFoundError:
-        return "unknown"
+def _csv_columns(name: str, width: int) -> list[str]:
+    """CSV headers of one series: "t_s", "signal.column_unit", or "derived_unit"."""
+    if name == "preview":
+        return [f"preview.theta1_ref_k{k}_rad" for k in range(1, width + 1)]
+    names = TIMESERIES_COLUMNS.get(name, [])
+    if len(names) != width:
+        names = [str(i) for i in range(width)]
+    if name == "time":
+        return names
+    separator = "_" if name in DERIVED_SERIES else "."
+    return [f"{name}{separator}{column}" for column in names]
 
 
-def write_run_outputs(result: SimulationResult, out_dir: str | Path) -> dict[str, Path]:
-    """Writes scenario.yaml, timeseries.npz and summary.json into out_dir (created if needed)."""
+def write_timeseries_csv(series: dict[str, np.ndarray], path: Path) -> Path:
+    """One row per logged sample, one column per channel ("signal.column_unit")."""
+    names = ["time"] + [name for name in series if name != "time"]
+    columns, header = [], []
+    for name in names:
+        values = np.asarray(series[name], dtype=float)
+        values = values[:, None] if values.ndim == 1 else values
+        columns.append(values)
+        header += _csv_columns(name, values.shape[1])
+    np.savetxt(path, np.hstack(columns), delimiter=",", header=",".join(header), comments="",
+               fmt="%.9g")
+    return path
+
+
+SOLVE_COLUMNS = [f.name for f in dataclasses.fields(SolveRecord)]
+
+
+def write_solves_csv(result: SimulationResult, path: Path) -> Path:
+    """One row per NMPC solve: the fields of nmpc.SolveRecord."""
+    with open(path, "w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(SOLVE_COLUMNS)
+        for record in result.solve_log.records:
+            writer.writerow([getattr(record, name) for name in SOLVE_COLUMNS])
+    return path
+
+
+def write_run_outputs(result: SimulationResult, out_dir: str | Path,
+                      run_metrics: dict | None = None) -> dict[str, Path]:
+    """Writes scenario.yaml, metrics.json (run_metrics, computed if not given), timeseries.npz,
+    timeseries.csv and (NMPC) solves.csv into out_dir (created if needed)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"scenario": out / "scenario.yaml", "timeseries": out / "timeseries.npz",
-             "summary": out / "summary.json"}
-    paths["scenario"].write_text(dump_scenario(result.scenario))
-    np.savez_compressed(paths["timeseries"], **result.logs)
-    paths["summary"].write_text(json.dumps(run_summary(result), indent=2) + "\n")
+    paths = {"scenario": out / "scenario.yaml", "metrics": out / "metrics.json",
+             "timeseries": out / "timeseries.npz", "timeseries_csv": out / "timeseries.csv"}
+    scenario_yaml = dump_scenario(result.scenario)
+    paths["scenario"].write_text(scenario_yaml)
+    if run_metrics is None:
+        run_metrics = metrics.compute_metrics(result)
+    run_metrics = run_metrics | {
+        "scenario_file": "scenario.yaml",
+        "timeseries_columns": TIMESERIES_COLUMNS,
+        "scenario_used": yaml_load(data=scenario_yaml),
+    }
+    paths["metrics"].write_text(json.dumps(run_metrics, indent=2) + "\n")
+    series = timeseries(result)
+    np.savez_compressed(paths["timeseries"], **series)
+    write_timeseries_csv(series, paths["timeseries_csv"])
+    if result.solve_log is not None:
+        paths["solves"] = write_solves_csv(result, out / "solves.csv")
     return paths
 
 
 @dataclass
 class RunFolder:
-    """What `run_to_folder` did: the result and every file it wrote."""
+    """What `run_to_folder` did: the result, its metrics and every file it wrote."""
 
     result: SimulationResult
     out_dir: Path
+    metrics: dict
     files: list[Path] = field(default_factory=list)
 
     def report(self) -> str:
         """A few lines for a script to print."""
-        summary = run_summary(self.result)
-        lines = [
-            f"scenario {summary['scenario']}: {summary['sim_duration_s']:g} s simulated in "
-            f"{summary['wall_time_s']:.2f} s wall (x{summary['realtime_factor']:.2f} realtime, "
-            f"{summary['integrator_steps']} {summary['integrator']} steps)",
-            f"  joint 1 error: max {summary['max_abs_joint_error_rad'] * 1e3:.1f} mrad, "
-            f"rms {summary['rms_joint_error_rad'] * 1e3:.1f} mrad; max |u| "
-            f"{summary['max_abs_command']:.2f}",
-            f"  pressures (MPa): p_a {summary['pressure_a_range_mpa'][0]:.2f}.."
-            f"{summary['pressure_a_range_mpa'][1]:.2f}, p_b "
-            f"{summary['pressure_b_range_mpa'][0]:.2f}..{summary['pressure_b_range_mpa'][1]:.2f}",
-            f"outputs in {self.out_dir}/:",
-        ]
+        m = self.metrics
+        lines = metrics.summary_lines(m)
+        lines.append(f"  pressures (MPa): p_a {m['pressure_a_range_mpa'][0]:.2f}.."
+                     f"{m['pressure_a_range_mpa'][1]:.2f}, p_b {m['pressure_b_range_mpa'][0]:.2f}"
+                     f"..{m['pressure_b_range_mpa'][1]:.2f}")
+        lines.append(f"outputs in {self.out_dir}/:")
         lines += [f"  {path.name}" for path in self.files]
         return "\n".join(lines)
 
 
-def run_to_folder(name_or_path: str, out_dir: str | Path | None = None,
-                  use_meshcat: bool = False) -> RunFolder:
-    """Simulates a scenario (shipped name or YAML path) and writes its outputs, figures and, with
-    use_meshcat, a Meshcat recording (meshcat.html) showing the ground and the blade edge's world
-    path. out_dir defaults to out/<scenario name>."""
+def run_to_folder(scenario: str | Scenario, out_dir: str | Path | None = None,
+                  use_meshcat: bool = False, solver: str | None = None,
+                  progress: bool | ProgressCallback = False) -> RunFolder:
+    """Simulates a scenario (a Scenario, shipped name or YAML path; `solver` overrides its
+    NMPC solver, see `prepare_scenario`) and writes its outputs (`write_run_outputs`), the
+    figures for its controller (`plotting.plot_run`) and, with use_meshcat, a Meshcat recording
+    (meshcat.html) showing the ground, the blade edge's world path and its desired path.
+    out_dir defaults to out/<scenario name>; progress is passed to `simulate`."""
     from dozer_drake import plotting, visualization
 
-    scenario = resolve_scenario(name_or_path)
+    scenario = prepare_scenario(scenario, solver)
     out = Path(out_dir) if out_dir is not None else Path("out") / scenario.name
     meshcat = None
     if use_meshcat:
         meshcat = visualization.start_meshcat()
         visualization.draw_ground(meshcat, visualization.travel_x_range(scenario))
-    result = simulate(scenario, meshcat)
-    files = list(write_run_outputs(result, out).values())
-    files += plotting.plot_plant_run(result, out)
+    result = simulate(scenario, meshcat, progress=progress)
+    run_metrics = metrics.compute_metrics(result)
+    files = list(write_run_outputs(result, out, run_metrics).values())
+    files += plotting.plot_run(result, out)
     if meshcat is not None:
         visualization.draw_run_paths(meshcat, result)
         files.append(visualization.save_recording_html(meshcat, out / "meshcat.html"))
-    return RunFolder(result, out, files)
+    return RunFolder(result, out, run_metrics, files)

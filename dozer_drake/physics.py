@@ -310,3 +310,26 @@ def hydraulic_stiffness(arm: ArmParams, cylinder: CylinderParams, theta1):
         cylinder.area_a_m2**2 / v_a + cylinder.area_b_m2**2 / v_b
     )
     return cylinder.count * moment_arm(arm, theta1) ** 2 * k_piston
+
+
+def body_motion_torque(arm: ArmParams, theta1, body_pitch, body_pitch_rate, body_acceleration):
+    """Torque on joint 1 from the body's motion (N m): the inertial torque of the arm about its
+    accelerating pivot, -m r_c x a_J, minus J_b times the body's pitch acceleration.
+
+    With it the arm's equation on a moving body is
+    J_b theta1_ddot = tau + gravity_torque(theta1, pitch) + body_motion_torque(...) - tau_ext,
+    which reduces to eq. (1) for a still body. body_acceleration is [x_ddot, z_ddot,
+    pitch_ddot] of the body frame in the world; r_c is the centre of mass seen from joint 1 and
+    a_J the world acceleration of joint 1.
+    """
+    j_x, j_z = arm.joint_position_in_body_m
+    c, s = np.cos(body_pitch), np.sin(body_pitch)
+    j_world_x, j_world_z = c * j_x - s * j_z, s * j_x + c * j_z  # R(pitch) j
+    a_x = (body_acceleration[0] - body_pitch_rate**2 * j_world_x
+           - body_acceleration[2] * j_world_z)
+    a_z = (body_acceleration[1] - body_pitch_rate**2 * j_world_z
+           + body_acceleration[2] * j_world_x)
+    angle = theta1 + body_pitch
+    r_x, r_z = arm.com_distance_m * np.cos(angle), arm.com_distance_m * np.sin(angle)
+    return (-arm.mass_kg * (r_x * a_z - r_z * a_x)
+            - arm.inertia_about_joint_kg_m2 * body_acceleration[2])

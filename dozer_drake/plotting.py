@@ -1,7 +1,9 @@
-"""Figures of a plant run (PNG, rendered by matplotlib's Agg canvas; no display needed).
+"""Figures of a run (PNG, rendered by matplotlib's Agg canvas; no display needed).
 
-Each figure's title names the scenario, and each PNG carries the full scenario YAML (parameters
-included) in its "Description" metadata, so a figure found alone still says what made it.
+NMPC runs get the paper's figures (Sec. V, Figs. 5-8, see `plot_nmpc_run`); test-law runs get
+the plant figures of `plot_plant_run`. Each figure's title names the scenario (and the NMPC's
+solver), and each PNG carries the full scenario YAML (parameters included) in its
+"Description" metadata, so a figure found alone still says what made it.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from dozer_drake import metrics
 from dozer_drake.scenario import dump_scenario
 from dozer_drake.simulation import SimulationResult
 
@@ -19,19 +22,29 @@ FIGURE_SIZE_IN = (8.0, 6.0)
 DPI = 120
 
 
-def _figure(rows: int) -> tuple[Figure, list]:
+def _figure(rows: int, height_ratios: list[float] | None = None) -> tuple[Figure, list]:
     fig = Figure(figsize=FIGURE_SIZE_IN, dpi=DPI, layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False,
+                        height_ratios=height_ratios)[:, 0]
     for ax in axes:
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time (s)")
     return fig, list(axes)
 
 
+def _run_label(result: SimulationResult) -> str:
+    """The scenario's name, with the NMPC's solver when it has one."""
+    scenario = result.scenario
+    if scenario.controller == "nmpc":
+        return f"{scenario.name} (NMPC, {scenario.nmpc.solver})"
+    return scenario.name
+
+
 def _save(fig: Figure, result: SimulationResult, path: Path, title: str) -> Path:
-    fig.suptitle(f"{result.scenario.name}: {title}")
-    fig.savefig(path, metadata={"Title": f"{result.scenario.name}: {title}",
+    full_title = f"{_run_label(result)}: {title}"
+    fig.suptitle(full_title)
+    fig.savefig(path, metadata={"Title": full_title,
                                 "Software": "dozer_drake",
                                 "Description": dump_scenario(result.scenario)})
     return path
@@ -40,6 +53,30 @@ def _save(fig: Figure, result: SimulationResult, path: Path, title: str) -> Path
 def _body_moves(result: SimulationResult) -> bool:
     pose = result.logs["body_pose"]
     return bool(np.ptp(pose[:, 1:], axis=0).max() > 1e-6 or np.ptp(pose[:, 0]) > 1e-6)
+
+
+def _min_span(ax, values: np.ndarray, span: float) -> None:
+    """Keeps a nearly constant trace from filling the axis with round-off: the y range is at
+    least `span`, centred on the values."""
+    lo, hi = float(np.min(values)), float(np.max(values))
+    if hi - lo < span:
+        middle = 0.5 * (lo + hi)
+        ax.set_ylim(middle - span / 2, middle + span / 2)
+
+
+def _error_panel(ax, t: np.ndarray, error: np.ndarray, unit: str, ylabel: str,
+                 color: str = "C3") -> None:
+    """An error trace with dashed lines at +-max|error| and its max and RMS in the legend."""
+    i = int(np.argmax(np.abs(error)))
+    peak, rms = abs(float(error[i])), float(np.sqrt(np.mean(error**2)))
+    ax.plot(t, error, color, lw=1.4, label=f"max |e| {peak:.3g} {unit} (t = {t[i]:.2f} s), "
+                                           f"rms {rms:.3g} {unit}")
+    for level in (peak, -peak):
+        ax.axhline(level, color=color, lw=0.8, ls="--", alpha=0.6)
+    ax.plot([t[i]], [error[i]], "o", color=color, ms=4)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="best", fontsize=8)
 
 
 def plot_joint_tracking(result: SimulationResult, path: Path) -> Path:
@@ -51,9 +88,8 @@ def plot_joint_tracking(result: SimulationResult, path: Path) -> Path:
     ax.plot(t, theta, "C0", lw=1.6, label=r"$\theta_1$")
     ax.set_ylabel("joint 1 angle (rad)")
     ax.legend(loc="best")
-    ax_err.plot(t, 1e3 * (ref - theta), "C3")
-    ax_err.axhline(0.0, color="k", lw=0.6)
-    ax_err.set_ylabel("error ref - θ1 (mrad)")
+    _error_panel(ax_err, t, 1e3 * metrics.joint_error(result), "mrad",
+                 "error θ1 - ref (mrad)")
     return _save(fig, result, path, "joint 1 angle vs reference (PD test law)")
 
 
@@ -120,3 +156,109 @@ def plot_plant_run(result: SimulationResult, out_dir: str | Path) -> list[Path]:
         plot_edge_elevation(result, out / "edge_elevation.png"),
         plot_valve(result, out / "valve.png"),
     ]
+
+
+# The paper's figures (Sec. V): Figs. 5 and 6 (world elevation, body motion), Figs. 7 and 8
+# (joint angle), and the valve and pressures behind them.
+
+
+def plot_world_elevation(result: SimulationResult, path: Path) -> Path:
+    """Desired vs actual world elevation of the blade edge (the plant's edge frame), and the
+    error in mm (Figs. 5 and 6)."""
+    t = result.logs["time"]
+    actual = result.logs["edge_position"][:, 1]
+    desired = metrics.desired_world_elevation(result)
+    fig, (ax, ax_err) = _figure(2, height_ratios=[2.0, 1.0])
+    where = ("at the edge's world x" if result.scenario.reference.domain == "space"
+             else "over time")
+    ax.plot(t, desired, "k--", lw=1.2, label=f"desired ({where})")
+    ax.plot(t, actual, "C0", lw=1.6, label="actual (plant's blade edge)")
+    ax.set_ylabel("edge world elevation z (m)")
+    ax.legend(loc="best")
+    _error_panel(ax_err, t, 1e3 * metrics.world_error(result), "mm",
+                 "error actual - desired (mm)")
+    return _save(fig, result, path, "blade edge world elevation")
+
+
+def plot_body_motion(result: SimulationResult, path: Path) -> Path:
+    """The body's world x, z and pitch over the run (Fig. 6, bottom right)."""
+    logs, t = result.logs, result.logs["time"]
+    fig, axes = _figure(3)
+    pose = logs["body_pose"]
+    for ax, column, color, label in zip(axes, range(3), ("C0", "C1", "C2"),
+                                        ("body x (m)", "body z (m)", "body pitch (rad)\nnose up +"),
+                                        strict=True):
+        ax.plot(t, pose[:, column], color, lw=1.6)
+        ax.set_ylabel(label)
+        _min_span(ax, pose[:, column], 0.02)
+    speed = result.scenario.body_motion.speed_m_s
+    state = "stationary body" if not _body_moves(result) else f"forward speed {speed:g} m/s"
+    axes[0].set_title(f"prescribed body motion ({state})", fontsize=9)
+    return _save(fig, result, path, "vehicle body motion")
+
+
+def plot_joint_angle(result: SimulationResult, path: Path) -> Path:
+    """Joint 1 angle against the previewer's current reference, and the error (Figs. 7, 8)."""
+    t = result.logs["time"]
+    fig, (ax, ax_err) = _figure(2, height_ratios=[2.0, 1.0])
+    ax.plot(t, metrics.joint_reference_now(result), "k--", lw=1.2,
+            label=r"desired $\theta_{1ref}$ (previewer, now)")
+    ax.plot(t, result.logs["joint_state"][:, 0], "C0", lw=1.6, label=r"actual $\theta_1$")
+    ax.set_ylabel("joint 1 angle (rad)")
+    ax.legend(loc="best")
+    load = result.scenario.edge_load
+    if load.downward_force_n != 0.0:
+        ax.set_title(f"edge load {load.downward_force_n / 1e3:g} kN downward from "
+                     f"t = {load.start_s:g} s (unknown to the NMPC)", fontsize=9)
+    _error_panel(ax_err, t, 1e3 * metrics.joint_error(result), "mrad",
+                 "error θ1 - θ1ref (mrad)")
+    return _save(fig, result, path, "joint 1 angle")
+
+
+def plot_valve_pressures(result: SimulationResult, path: Path) -> Path:
+    """Valve command and spool (deadband shaded), and the chamber pressures with the supply,
+    return and relief levels."""
+    logs, t = result.logs, result.logs["time"]
+    params = result.scenario.plant
+    deadband = params.valve.table_pa.deadband()
+    fig, (ax_u, ax_p) = _figure(2)
+    ax_u.axhspan(-deadband, deadband, color="0.85", label=f"P→A/P→B deadband ±{deadband:g}")
+    ax_u.plot(t, logs["command"][:, 0], "C0", lw=1.4, drawstyle="steps-post",
+              label="command u")
+    ax_u.plot(t, logs["spool"][:, 0], "C1", ls="--", label="spool $x_v$")
+    ax_u.set_ylabel("valve (normalised)")
+    ax_u.set_ylim(-1.05, 1.05)
+    ax_u.legend(loc="best", fontsize=8)
+    ax_p.plot(t, logs["pressures"][:, 0] / 1e6, "C0", label="$p_a$ (piston side)")
+    ax_p.plot(t, logs["pressures"][:, 1] / 1e6, "C1", label="$p_b$ (rod side)")
+    cyl = params.cylinder
+    for level, style, label in ((cyl.relief_pressure_pa, ":", "relief"),
+                                (cyl.supply_pressure_pa, "--", "supply"),
+                                (cyl.return_pressure_pa, "-.", "return")):
+        ax_p.axhline(level / 1e6, color="0.4", ls=style, lw=1.0)
+        ax_p.annotate(label, (t[-1], level / 1e6), xytext=(-4, 3), textcoords="offset points",
+                      ha="right", fontsize=8, color="0.3")
+    ax_p.set_ylabel("pressure (MPa, absolute)")
+    ax_p.set_ylim(0.0, 1.1 * cyl.relief_pressure_pa / 1e6)
+    ax_p.legend(loc="center left", fontsize=8)
+    return _save(fig, result, path, "valve command and chamber pressures")
+
+
+def plot_nmpc_run(result: SimulationResult, out_dir: str | Path) -> list[Path]:
+    """Writes fig_world_elevation.png, fig_body_motion.png, fig_joint_angle.png and
+    fig_valve_pressures.png into out_dir (created if needed) and returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return [
+        plot_world_elevation(result, out / "fig_world_elevation.png"),
+        plot_body_motion(result, out / "fig_body_motion.png"),
+        plot_joint_angle(result, out / "fig_joint_angle.png"),
+        plot_valve_pressures(result, out / "fig_valve_pressures.png"),
+    ]
+
+
+def plot_run(result: SimulationResult, out_dir: str | Path) -> list[Path]:
+    """The figures for the run's controller: `plot_nmpc_run` or `plot_plant_run`."""
+    if result.scenario.controller == "nmpc":
+        return plot_nmpc_run(result, out_dir)
+    return plot_plant_run(result, out_dir)

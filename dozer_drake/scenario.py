@@ -132,7 +132,7 @@ class Nmpc:
     """R of eq. (15), on input increments."""
     w_weight: float = 50.0
     """Terminal weight W of eq. (15) (1/rad^2)."""
-    substeps: int = 4
+    substeps: int = 6
     """RK4 substeps of the prediction model per Ts, in [1, 100]."""
     friction_smoothing_m_s: float = 0.005
     """Width of the tanh replacing sign() in the model's friction (m/s, > 0)."""
@@ -144,6 +144,9 @@ class Nmpc:
     """Solver iteration limit per solve (SNOPT major iterations, IPOPT iterations)."""
     optimality_tolerance: float = 1.0e-6
     """SNOPT major optimality tolerance / IPOPT tol."""
+    use_body_pitch: bool = False
+    """Give the prediction model the measured body pitch in its gravity term (False: the paper's
+    level-body eq. 1)."""
     model_backend: str = "numba"
     """How the prediction model runs: "numba" (compiled) or "numpy" (the reference). Both
     evaluate the same functions."""
@@ -178,6 +181,22 @@ class Nmpc:
                  "Nmpc.ik_iterations", "an integer in [0, 10]", self.ik_iterations)
 
 
+@dataclass
+class Estimator:
+    """The load observer for offset-free NMPC (dozer_drake.load_observer)."""
+
+    enabled: bool = False
+    """Estimate the external joint torque and feed it to the NMPC's model (False: the paper,
+    which gives the model tau_ext = 0)."""
+    bandwidth_rad_s: float = 8.0
+    """Observer bandwidth K (rad/s), in (0, 100]: the estimate follows a load step with time
+    constant 1/K."""
+
+    def __post_init__(self):
+        _require(0 < self.bandwidth_rad_s <= 100, "Estimator.bandwidth_rad_s", "(0, 100] rad/s",
+                 self.bandwidth_rad_s)
+
+
 def _default_simulator() -> SimulatorConfig:
     # RK3 with error control: implicit schemes are 5-20x slower here because their Jacobians
     # are finite differences through Python systems. The 10 ms step cap keeps the 100 Hz logs.
@@ -208,6 +227,7 @@ class Scenario:
     reference: Reference = field(default_factory=Reference)
     """The blade edge's world reference, tracked by the NMPC."""
     nmpc: Nmpc = field(default_factory=Nmpc)
+    estimator: Estimator = field(default_factory=Estimator)
     plant: MachineParams = field(default_factory=MachineParams)
     """The plant's machine parameters (any field may be overridden in YAML)."""
     model: MachineParams = field(default_factory=MachineParams)

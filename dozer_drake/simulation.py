@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TextIO
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -26,7 +29,57 @@ class SimulationResult:
     """The NMPC's per-solve records (None for the test law)."""
 
 
-def simulate(scenario: Scenario, meshcat: Meshcat | None = None) -> SimulationResult:
+@dataclass
+class Progress:
+    """Where a running simulation is, as handed to a progress callback."""
+
+    sim_time_s: float
+    duration_s: float
+    wall_s: float
+    """Wall time since the simulation started advancing (s)."""
+    solves: int | None
+    """NMPC solves so far (None for the test law)."""
+    median_solve_ms: float | None
+    """Median wall time of those solves (ms); None without solves."""
+    done: bool = False
+    """True for the last call, once the simulation has reached duration_s."""
+
+    def line(self) -> str:
+        text = (f"t = {self.sim_time_s:6.2f} / {self.duration_s:g} s   wall {self.wall_s:7.1f} s")
+        if self.solves is not None:
+            text += f"   solves {self.solves:5d}"
+            if self.median_solve_ms is not None:
+                text += f"   median solve {self.median_solve_ms:7.1f} ms"
+        return text
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+def print_progress(stream: TextIO | None = None) -> ProgressCallback:
+    """A progress callback that prints `Progress.line()`: one line rewritten in place on a
+    terminal, one line per call otherwise (logs, pipes)."""
+
+    def report(progress: Progress) -> None:
+        out = stream if stream is not None else sys.stdout
+        if out.isatty():
+            out.write("\r\033[K" + progress.line() + ("\n" if progress.done else ""))
+        else:
+            out.write(progress.line() + "\n")
+        out.flush()
+
+    return report
+
+
+def simulate(scenario: Scenario, meshcat: Meshcat | None = None,
+             progress: bool | ProgressCallback = False,
+             progress_interval_s: float = 0.5) -> SimulationResult:
+    """Builds the scenario's diagram, simulates it for scenario.duration_s and collects the logs.
+
+    progress: False (quiet), True (print a line to stdout every progress_interval_s of simulated
+    time, see `print_progress`) or a callback taking a `Progress`. Progress is reported from a
+    simulator monitor, so it leaves the integration (steps, events, logs) unchanged.
+    """
     diagram = build_diagram(scenario, meshcat)
     simulator = Simulator(diagram)
     ApplySimulatorConfig(scenario.simulator, simulator)
@@ -35,10 +88,34 @@ def simulate(scenario: Scenario, meshcat: Meshcat | None = None) -> SimulationRe
     visualizer = diagram.GetSubsystemByName("meshcat_visualizer") if meshcat else None
     if visualizer is not None:
         visualizer.StartRecording(set_transforms_while_recording=False)
+    controller = diagram.GetSubsystemByName("controller")
+    solve_log = controller.solve_log if scenario.controller == "nmpc" else None
+    report = print_progress() if progress is True else (progress or None)
+
+    def snapshot(t: float, done: bool = False) -> Progress:
+        solves, median = None, None
+        if solve_log is not None:
+            solves = len(solve_log.records)
+            median = float(np.median(solve_log.array("wall_ms"))) if solves else None
+        return Progress(t, scenario.duration_s, time.perf_counter() - start, solves, median,
+                        done)
+
+    if report is not None:
+        next_report = [progress_interval_s]
+
+        def monitor(root_context):
+            t = root_context.get_time()
+            if t >= next_report[0] and t < scenario.duration_s:
+                report(snapshot(t))
+                next_report[0] = progress_interval_s * (np.floor(t / progress_interval_s) + 1)
+
+        simulator.set_monitor(monitor)
     simulator.Initialize()
     start = time.perf_counter()
     simulator.AdvanceTo(scenario.duration_s)
     wall = time.perf_counter() - start
+    if report is not None:
+        report(snapshot(context.get_time(), done=True))
     if visualizer is not None:
         visualizer.StopRecording()
         visualizer.PublishRecording()
@@ -48,6 +125,4 @@ def simulate(scenario: Scenario, meshcat: Meshcat | None = None) -> SimulationRe
         logs[name] = log.data().T.copy()
         logs.setdefault("time", log.sample_times().copy())
     steps = simulator.get_integrator().get_num_steps_taken()
-    solve_log = (diagram.GetSubsystemByName("controller").solve_log
-                 if scenario.controller == "nmpc" else None)
     return SimulationResult(scenario, logs, wall, steps, solve_log)

@@ -16,6 +16,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram
 
 from dozer_drake.diagram import body_motion_source
+from dozer_drake.metrics import desired_world_elevation
 from dozer_drake.scenario import Scenario
 from dozer_drake.simulation import SimulationResult
 
@@ -23,8 +24,11 @@ ANNOTATIONS = "/annotations"
 GROUND_RGBA = Rgba(0.55, 0.45, 0.32, 0.55)
 EDGE_PATH_RGBA = Rgba(0.85, 0.1, 0.1, 1.0)
 BODY_PATH_RGBA = Rgba(0.1, 0.3, 0.85, 1.0)
+DESIRED_PATH_RGBA = Rgba(0.1, 0.7, 0.2, 1.0)
 BESIDE_BLADE_Y_M = 2.05
 """y of the drawn paths: just outside the blade's 3.9 m width, so the blade does not hide them."""
+DESIRED_PATH_Y_M = 2.15
+"""y of the desired edge path, just beyond the actual one so that both stay visible."""
 
 
 def start_meshcat(port: int | None = None) -> Meshcat:
@@ -67,10 +71,14 @@ def draw_path(meshcat: Meshcat, name: str, xz_points: np.ndarray, rgba: Rgba = E
 
 
 def draw_run_paths(meshcat: Meshcat, result: SimulationResult) -> list[str]:
-    """Draws the blade edge's world path (red) and, if the body moved, its origin's path: the
-    ground under the tracks (blue)."""
+    """Draws the blade edge's world path (red), its desired elevation at the same world x
+    (green, see metrics.desired_world_elevation) and, if the body moved, the body origin's
+    path: the ground under the tracks (blue)."""
     logs = result.logs
     paths = [draw_path(meshcat, "blade_edge_path", logs["edge_position"], EDGE_PATH_RGBA)]
+    desired = np.column_stack([logs["edge_position"][:, 0], desired_world_elevation(result)])
+    paths.append(draw_path(meshcat, "desired_edge_path", desired, DESIRED_PATH_RGBA,
+                           y_m=DESIRED_PATH_Y_M))
     body_xz = logs["body_pose"][:, :2]
     if np.ptp(body_xz, axis=0).max() > 1e-6:
         paths.append(draw_path(meshcat, "body_origin_path", body_xz, BODY_PATH_RGBA))

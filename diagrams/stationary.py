@@ -1,0 +1,13 @@
+"""Paper scenario 1 (Sec. V, Fig. 5): body stationary, NMPC on a world elevation trajectory.
+
+Same code path as `dozer-drake run stationary`: writes metrics.json, the figures, the time
+series, solves.csv and scenario.yaml into --out (default out/stationary). --solver snopt|ipopt
+overrides the scenario's solver; --meshcat also records meshcat.html.
+"""
+
+import sys
+
+from dozer_drake.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main(["run", "stationary", *sys.argv[1:]]))

@@ -1,0 +1,13 @@
+"""Paper scenario 2 (Sec. V, Figs. 6-7): driving at 1 m/s into the trench the blade cuts.
+
+Same code path as `dozer-drake run trench`: writes metrics.json, the figures, the time series,
+solves.csv and scenario.yaml into --out (default out/trench). --solver snopt|ipopt overrides the
+scenario's solver; --meshcat also records meshcat.html.
+"""
+
+import sys
+
+from dozer_drake.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main(["run", "trench", *sys.argv[1:]]))

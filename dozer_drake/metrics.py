@@ -1,0 +1,198 @@
+"""Tracking and timing metrics of a run, computed from its SimulationResult (pure functions).
+
+The world-frame error is measured where the MultibodyPlant puts the blade's cutting edge
+(logs["edge_position"], from BladeEdgeSensor), against the scenario's desired elevation
+(previewer.DesiredElevation, rebuilt from scenario.reference) at the current time (time domain)
+or at the edge's current world x (space domain). Nothing in it comes from the controller's
+model. Signs are actual - desired throughout.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import metadata
+
+import numpy as np
+
+from dozer_drake import kinematics
+from dozer_drake.previewer import DesiredElevation
+from dozer_drake.simulation import SimulationResult
+
+SETTLE_S = 1.0
+"""world_error_max_after_1s_m ignores the samples before this time (s)."""
+
+METRIC_NOTES = {
+    "world_error": "edge_z - desired, edge from the MultibodyPlant's blade-edge frame "
+                   "(BladeEdgeSensor), desired from scenario.reference at t (time domain) or "
+                   "at the edge's world x (space domain); m",
+    "joint_error": "theta1 - theta1_ref now (NMPC: previewer's reference_now for the measured "
+                   "body pose; test law: joint_reference); rad",
+    "solve_ms": "wall time of each NMPC solve, set-up and preconditioner included, the cold "
+                "first solve too; ms",
+    "iterations_mean": "SNOPT reports no iteration count: this is cost_evaluations_mean, the "
+                       "mean number of prediction-model rollouts (cost and gradient at distinct "
+                       "points, the preconditioner's one included) per solve",
+    "solver_failures": "solves whose result was not used (solver failure, non-finite "
+                       "solution or exception): the shifted previous plan was applied",
+    "realtime_factor": "simulated s per wall s (> 1: faster than real time)",
+    "reference_mismatch_max_m": "max |desired recomputed here - desired logged by the "
+                                "previewer| (NMPC only): 0 in the time domain, small in the "
+                                "space domain, where the previewer locates the edge with its "
+                                "model's kinematics",
+}
+
+
+def desired_world_elevation(result: SimulationResult) -> np.ndarray:
+    """Desired world elevation of the edge at each logged sample (m).
+
+    NMPC: scenario.reference at t (time domain) or at the plant's edge x (space domain). Test
+    law: the elevation its joint reference asks for, the forward kinematics of theta1_ref with
+    the logged body pose (the test law tracks a joint angle, not scenario.reference)."""
+    scenario, logs = result.scenario, result.logs
+    if scenario.controller == "test_law":
+        edge = kinematics.edge_in_world(scenario.plant.arm, logs["body_pose"],
+                                        logs["joint_reference"][:, 0])
+        return edge[:, 1]
+    ref = scenario.reference
+    desired = DesiredElevation(ref.domain, ref.at, ref.elevation_m)
+    return desired.at_edge(logs["time"], logs["edge_position"][:, 0])
+
+
+def world_error(result: SimulationResult) -> np.ndarray:
+    """World-frame elevation error of the plant's blade edge, edge_z - desired (m)."""
+    return result.logs["edge_position"][:, 1] - desired_world_elevation(result)
+
+
+def joint_reference_now(result: SimulationResult) -> np.ndarray:
+    """theta1_ref at each logged sample (rad): the previewer's reference_now (NMPC) or the
+    test law's joint reference."""
+    logs = result.logs
+    if result.scenario.controller == "nmpc":
+        return logs["reference_now"][:, 0]
+    return logs["joint_reference"][:, 0]
+
+
+def joint_error(result: SimulationResult) -> np.ndarray:
+    """Joint 1 error theta1 - theta1_ref (rad) at each logged sample."""
+    return result.logs["joint_state"][:, 0] - joint_reference_now(result)
+
+
+def reference_mismatch(result: SimulationResult) -> float | None:
+    """max |desired elevation recomputed here - the one the previewer logged| (m), NMPC only."""
+    if result.scenario.controller != "nmpc":
+        return None
+    logged = result.logs["reference_now"][:, 1]
+    return float(np.max(np.abs(desired_world_elevation(result) - logged)))
+
+
+def _max_abs(values: np.ndarray) -> float | None:
+    return float(np.max(np.abs(values))) if values.size else None
+
+
+def _rms(values: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(values**2))) if values.size else None
+
+
+def _range(values: np.ndarray) -> list[float]:
+    return [float(np.min(values)), float(np.max(values))]
+
+
+def solve_metrics(result: SimulationResult) -> dict:
+    """NMPC solve statistics; every value None for the test law (or a run without solves)."""
+    keys = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_max", "solve_ms_mean",
+            "iterations_mean", "cost_evaluations_mean", "cost_evaluations_max",
+            "solver_failures", "solver_statuses")
+    log = result.solve_log
+    if log is None or not log.records:
+        return dict.fromkeys(keys)
+    wall_ms = log.array("wall_ms")
+    evaluations = log.array("cost_evaluations")
+    statuses: dict[str, int] = {}
+    for record in log.records:
+        statuses[record.status] = statuses.get(record.status, 0) + 1
+    return {
+        "solves": len(log.records),
+        "solve_ms_median": float(np.median(wall_ms)),
+        "solve_ms_p95": float(np.percentile(wall_ms, 95)),
+        "solve_ms_max": float(np.max(wall_ms)),
+        "solve_ms_mean": float(np.mean(wall_ms)),
+        "iterations_mean": float(np.mean(evaluations)),
+        "cost_evaluations_mean": float(np.mean(evaluations)),
+        "cost_evaluations_max": int(np.max(evaluations)),
+        "solver_failures": int(log.failures),
+        "solver_statuses": dict(sorted(statuses.items())),
+    }
+
+
+def compute_metrics(result: SimulationResult) -> dict:
+    """Every metric of the run, JSON-ready (see METRIC_NOTES for definitions)."""
+    scenario, logs = result.scenario, result.logs
+    t = logs["time"]
+    e_world, e_joint = world_error(result), joint_error(result)
+    settled = t >= SETTLE_S
+    i_max = int(np.argmax(np.abs(e_world)))
+    wall = result.wall_time_s
+    cylinder = scenario.plant.cylinder
+    command = logs["command"][:, 0]
+    nmpc = scenario.controller == "nmpc"
+    metrics = {
+        "scenario": scenario.name,
+        "solver": scenario.nmpc.solver if nmpc else None,
+        "controller": scenario.controller,
+        "reference_domain": scenario.reference.domain if nmpc else None,
+        "world_error_max_m": _max_abs(e_world),
+        "world_error_rms_m": _rms(e_world),
+        "world_error_max_after_1s_m": _max_abs(e_world[settled]),
+        "world_error_max_time_s": float(t[i_max]),
+        "joint_error_max_rad": _max_abs(e_joint),
+        "joint_error_rms_rad": _rms(e_joint),
+        **solve_metrics(result),
+        "sim_duration_s": scenario.duration_s,
+        "sim_wall_s": wall,
+        "realtime_factor": scenario.duration_s / wall if wall > 0 else math.inf,
+        "integrator": scenario.simulator.integration_scheme,
+        "integrator_steps": result.integrator_steps,
+        "log_samples": int(t.size),
+        "reference_mismatch_max_m": reference_mismatch(result),
+        "max_abs_command": float(np.max(np.abs(command))),
+        "command_saturated_fraction": float(np.mean(np.abs(command) >= 1.0 - 1e-9)),
+        "pressure_a_range_mpa": _range(logs["pressures"][:, 0] / 1e6),
+        "pressure_b_range_mpa": _range(logs["pressures"][:, 1] / 1e6),
+        "supply_return_relief_mpa": [cylinder.supply_pressure_pa / 1e6,
+                                     cylinder.return_pressure_pa / 1e6,
+                                     cylinder.relief_pressure_pa / 1e6],
+        "piston_range_m": _range(logs["piston"][:, 0]),
+        "edge_elevation_range_m": _range(logs["edge_position"][:, 1]),
+        "drake_version": drake_version(),
+        "notes": METRIC_NOTES,
+    }
+    return metrics
+
+
+def drake_version() -> str:
+    try:
+        return metadata.version("drake")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def summary_lines(metrics: dict) -> list[str]:
+    """A few human-readable lines of the headline metrics."""
+    m = metrics
+    solver = f" ({m['solver']})" if m["solver"] else ""
+    lines = [
+        f"scenario {m['scenario']}{solver}: {m['sim_duration_s']:g} s simulated in "
+        f"{m['sim_wall_s']:.1f} s wall (realtime factor {m['realtime_factor']:.3g}, "
+        f"{m['integrator_steps']} {m['integrator']} steps)",
+        f"  world edge elevation error: max {1e3 * m['world_error_max_m']:.2f} mm "
+        f"(at t = {m['world_error_max_time_s']:.2f} s), rms {1e3 * m['world_error_rms_m']:.2f} "
+        f"mm, max after {SETTLE_S:g} s {1e3 * (m['world_error_max_after_1s_m'] or 0.0):.2f} mm",
+        f"  joint 1 error: max {1e3 * m['joint_error_max_rad']:.2f} mrad, rms "
+        f"{1e3 * m['joint_error_rms_rad']:.2f} mrad; max |u| {m['max_abs_command']:.2f}",
+    ]
+    if m["solves"]:
+        lines.append(
+            f"  NMPC solves: {m['solves']}, wall ms median {m['solve_ms_median']:.1f} / p95 "
+            f"{m['solve_ms_p95']:.1f} / max {m['solve_ms_max']:.1f}; rollouts per solve "
+            f"{m['cost_evaluations_mean']:.1f}; failures {m['solver_failures']}")
+    return lines
