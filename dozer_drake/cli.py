@@ -59,7 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="NMPC of a hydraulic bulldozer blade as a Drake system diagram.")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_run(subparsers)
+    _add_bench(subparsers)
     return parser
+
+
+def _add_bench(subparsers) -> None:
+    from dozer_drake import bench
+
+    bench.add_subcommand(subparsers)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

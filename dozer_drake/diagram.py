@@ -29,7 +29,15 @@ from dozer_drake.plant import (
     velocity_indices,
 )
 from dozer_drake.previewer import DesiredElevation, ReferencePreviewer
+from dozer_drake.kinematics import edge_in_world
 from dozer_drake.scenario import EdgeLoad, Scenario, TestLaw
+from dozer_drake.terrain import (
+    GroundGrid,
+    TerrainBodyMotion,
+    TerrainPreviewer,
+    grid_ground,
+    track_pose,
+)
 from dozer_drake.test_law import JointPdValveLaw
 from dozer_drake.valve import SpoolValve
 
@@ -67,8 +75,17 @@ def _selector(rows: list[int], size: int) -> np.ndarray:
     return selection
 
 
-def body_motion_source(scenario: Scenario) -> BodyMotionSource:
+def body_motion_source(scenario: Scenario) -> BodyMotionSource | TerrainBodyMotion:
+    """The body-motion system: knots (BodyMotionSource) or the cut ground (TerrainBodyMotion)."""
     motion = scenario.body_motion
+    terrain = motion.terrain
+    if terrain.enabled:
+        n = int(round((terrain.grid_end_m - terrain.grid_start_m) / terrain.grid_step_m)) + 1
+        grid = GroundGrid(terrain.grid_start_m, terrain.grid_step_m, n)
+        heights = np.interp(grid.x, terrain.ground_at_m, terrain.ground_elevation_m)
+        return TerrainBodyMotion(grid, heights, terrain.track_length_m, motion.speed_m_s,
+                                 motion.x_m[0], 2 * np.pi * terrain.undercarriage_frequency_hz,
+                                 terrain.undercarriage_damping)
     trajectory = body_pose_trajectory(motion.times_s, motion.x_m, motion.z_m, motion.pitch_rad)
     return BodyMotionSource(trajectory, motion.speed_m_s)
 
@@ -128,6 +145,9 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
         builder.Connect(state, consumer.get_input_port())
     for consumer in (body_driver, edge_sensor, edge_force):
         builder.Connect(state, consumer.GetInputPort("plant_state"))
+    if isinstance(body_motion, TerrainBodyMotion):
+        builder.Connect(edge_sensor.GetOutputPort("edge_position"),
+                        body_motion.GetInputPort("edge_position"))
     builder.Connect(valve.GetOutputPort("opening"), hydraulics.GetInputPort("opening"))
     builder.Connect(joint_state.get_output_port(), hydraulics.GetInputPort("joint_state"))
     builder.Connect(hydraulics.GetOutputPort("joint_torque"),
@@ -174,9 +194,15 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, joint_st
     settings = scenario.nmpc
     reference = scenario.reference
     desired = DesiredElevation(reference.domain, reference.at, reference.elevation_m)
-    previewer = builder.AddSystem(ReferencePreviewer(
-        scenario.model.arm, desired, settings.sample_time_s, settings.prediction_horizon,
-        settings.ik_iterations))
+    if settings.previewer == "terrain":
+        previewer = builder.AddSystem(TerrainPreviewer(
+            scenario.model.arm, desired, settings.sample_time_s, settings.prediction_horizon,
+            settings.ik_iterations, body_motion))
+        builder.Connect(body_motion.GetOutputPort("ground"), previewer.GetInputPort("ground"))
+    else:
+        previewer = builder.AddSystem(ReferencePreviewer(
+            scenario.model.arm, desired, settings.sample_time_s, settings.prediction_horizon,
+            settings.ik_iterations))
     previewer.set_name("previewer")
     joint_range = physics.joint_range(scenario.model.arm, scenario.model.cylinder)
     controller = builder.AddSystem(NmpcController(scenario.model, settings, joint_range))
@@ -218,9 +244,20 @@ def set_initial_state(diagram: Diagram, context: Context, scenario: Scenario) ->
     source = diagram.GetSubsystemByName("body_motion")
     q = np.zeros(plant.num_positions())
     v = np.zeros(plant.num_velocities())
-    t0 = context.get_time()
-    q[body_q] = source.evaluate(t0, 0)
-    v[body_v] = source.evaluate(t0, 1)
+    if isinstance(source, TerrainBodyMotion):
+        source_context = source.GetMyMutableContextFromRoot(context)
+        arm = scenario.plant.arm
+        z, pitch = track_pose(grid_ground(source.grid, source.heights(source_context)),
+                              source.x0_m, source.track_length_m)
+        pose = np.array([source.x0_m, float(z), float(pitch)])
+        source.initialize(source_context,
+                          edge_in_world(arm, pose, scenario.initial_theta1_rad))
+        q[body_q] = pose
+        v[body_v] = [source.speed_m_s, 0.0, 0.0]
+    else:
+        t0 = context.get_time()
+        q[body_q] = source.evaluate(t0, 0)
+        v[body_v] = source.evaluate(t0, 1)
     q[arm_q] = scenario.initial_theta1_rad
     plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context),
                                     np.concatenate([q, v]))

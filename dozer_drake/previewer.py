@@ -73,9 +73,15 @@ class ReferencePreviewer(LeafSystem):
         self.DeclareVectorOutputPort("preview", horizon, self._calc_preview)
         self.DeclareVectorOutputPort("reference_now", 2, self._calc_now)
 
-    def joint_references(self, t0, pose, velocity, theta1, offsets) -> np.ndarray:
-        """theta1_ref at t0 + offsets for the measured body state and joint angle."""
-        poses = extrapolate_body_pose(pose, velocity, offsets)
+    def predicted_poses(self, context, pose, velocity, offsets) -> np.ndarray:
+        """Body poses at t0 + offsets: eq. (17), constant rates (the paper's previewer)."""
+        return extrapolate_body_pose(pose, velocity, offsets)
+
+    def joint_references(self, t0, pose, velocity, theta1, offsets, poses=None) -> np.ndarray:
+        """theta1_ref at t0 + offsets for the measured body state and joint angle (the body
+        poses extrapolated by eq. 17 unless predicted `poses` are given)."""
+        if poses is None:
+            poses = extrapolate_body_pose(pose, velocity, offsets)
         theta = np.full(len(offsets), float(theta1))
         for _ in range(1 + self._ik_iterations):
             edge_x = kinematics.edge_in_world(self._arm, poses, theta)[:, 0]
@@ -89,8 +95,10 @@ class ReferencePreviewer(LeafSystem):
                 self.GetInputPort("joint_state").Eval(context)[0])
 
     def _calc_preview(self, context, output: BasicVector):
-        output.SetFromVector(self.joint_references(context.get_time(), *self._inputs(context),
-                                                   self._offsets))
+        pose, velocity, theta1 = self._inputs(context)
+        poses = self.predicted_poses(context, pose, velocity, self._offsets)
+        output.SetFromVector(self.joint_references(context.get_time(), pose, velocity, theta1,
+                                                   self._offsets, poses))
 
     def _calc_now(self, context, output: BasicVector):
         pose, velocity, theta1 = self._inputs(context)

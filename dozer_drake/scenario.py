@@ -29,6 +29,46 @@ def _check_knots(owner: str, times: list[float], **series: list[float]) -> None:
 
 
 @dataclass
+class Terrain:
+    """The ground and the tracks riding on it (dozer_drake.terrain)."""
+
+    enabled: bool = False
+    """The body's z and pitch follow the ground under its tracks, cut by the blade as it goes
+    (False: the knots of BodyMotion prescribe them)."""
+    ground_at_m: list[float] = field(default_factory=lambda: [0.0])
+    """World x of the original (uncut) ground's knots (m); linear between, held beyond."""
+    ground_elevation_m: list[float] = field(default_factory=lambda: [0.0])
+    track_length_m: float = 3.0
+    """Track contact length (m), in [1, 6]: 2.6-3.2 m on a 20 t dozer; the body frame's origin
+    is at its middle."""
+    grid_start_m: float = -5.0
+    """World x where the ground grid starts (m)."""
+    grid_end_m: float = 40.0
+    grid_step_m: float = 0.02
+    """Ground grid spacing (m), in [0.005, 0.5]."""
+    undercarriage_frequency_hz: float = 3.0
+    """Natural frequency of the body's elevation and pitch on its undercarriage and the soil,
+    in [0.5, 20] Hz: a crawler's pitch mode on firm soil is at 2-4 Hz."""
+    undercarriage_damping: float = 1.0
+    """Damping ratio of that mode, in [0.1, 3] (tracks on soil are heavily damped)."""
+
+    def __post_init__(self):
+        _check_knots("Terrain", self.ground_at_m, ground_elevation_m=self.ground_elevation_m)
+        _require(1.0 <= self.track_length_m <= 6.0, "Terrain.track_length_m", "[1, 6] m",
+                 self.track_length_m)
+        _require(0.005 <= self.grid_step_m <= 0.5, "Terrain.grid_step_m", "[0.005, 0.5] m",
+                 self.grid_step_m)
+        _require(self.grid_end_m - self.grid_start_m >= 10 * self.grid_step_m,
+                 "Terrain.grid_end_m", "a grid end at least 10 steps after grid_start_m",
+                 self.grid_end_m)
+        _require(0.5 <= self.undercarriage_frequency_hz <= 20,
+                 "Terrain.undercarriage_frequency_hz", "[0.5, 20] Hz",
+                 self.undercarriage_frequency_hz)
+        _require(0.1 <= self.undercarriage_damping <= 3, "Terrain.undercarriage_damping",
+                 "[0.1, 3]", self.undercarriage_damping)
+
+
+@dataclass
 class BodyMotion:
     """Prescribed motion of the vehicle body: knots of x, z and pitch over time, plus a constant
     forward speed added to x. A single knot is a stationary body."""
@@ -41,6 +81,9 @@ class BodyMotion:
     """Body pitch at the knots, nose up positive."""
     speed_m_s: float = 0.0
     """Constant forward speed, in [-5, 5] m/s (a dozer's top speed is about 3 m/s)."""
+    terrain: Terrain = field(default_factory=Terrain)
+    """With terrain.enabled, z and pitch come from the ground under the tracks instead of the
+    knots; x is x_m[0] + speed_m_s t."""
 
     def __post_init__(self):
         _check_knots("BodyMotion", self.times_s, x_m=self.x_m, z_m=self.z_m,
@@ -150,6 +193,9 @@ class Nmpc:
     model_backend: str = "numba"
     """How the prediction model runs: "numba" (compiled) or "numpy" (the reference). Both
     evaluate the same functions."""
+    previewer: str = "paper"
+    """"paper": body poses over the horizon by eq. (17)'s constant rates; "terrain": predicted
+    from the ground already cut under the tracks' path (needs body_motion.terrain.enabled)."""
     ik_iterations: int = 0
     """Refinements of the edge's world x in the space-domain preview (0: the paper's blade pose
     held from the start of the horizon)."""
@@ -175,6 +221,8 @@ class Nmpc:
                  "an integer in [1, 100]", self.substeps)
         _require(isinstance(self.max_iterations, int) and self.max_iterations >= 1,
                  "Nmpc.max_iterations", "an integer >= 1", self.max_iterations)
+        _require(self.previewer in ("paper", "terrain"), "Nmpc.previewer",
+                 "'paper' or 'terrain'", self.previewer)
         _require(self.model_backend in ("numba", "numpy"), "Nmpc.model_backend",
                  "'numba' or 'numpy'", self.model_backend)
         _require(isinstance(self.ik_iterations, int) and 0 <= self.ik_iterations <= 10,
@@ -251,6 +299,9 @@ class Scenario:
         _require(self.controller in ("nmpc", "test_law"), "Scenario.controller",
                  "'nmpc' or 'test_law'", self.controller)
         if self.controller == "nmpc":
+            _require(self.nmpc.previewer != "terrain" or self.body_motion.terrain.enabled,
+                     "Nmpc.previewer", "'paper' unless body_motion.terrain.enabled is true",
+                     self.nmpc.previewer)
             self._check_reach(lo, hi)
             if self.start_on_reference:
                 self.initial_theta1_rad = self.theta1_on_reference()
@@ -276,7 +327,15 @@ class Scenario:
         from dozer_drake.previewer import DesiredElevation
 
         m = self.body_motion
-        pose = body_pose_trajectory(m.times_s, m.x_m, m.z_m, m.pitch_rad).value(0.0).ravel()
+        if m.terrain.enabled:
+            from dozer_drake.terrain import track_pose
+
+            t = m.terrain
+            z, pitch = track_pose(lambda x: np.interp(x, t.ground_at_m, t.ground_elevation_m),
+                                  m.x_m[0], t.track_length_m)
+            pose = np.array([m.x_m[0], z, pitch])
+        else:
+            pose = body_pose_trajectory(m.times_s, m.x_m, m.z_m, m.pitch_rad).value(0.0).ravel()
         ref = self.reference
         desired = DesiredElevation(ref.domain, ref.at, ref.elevation_m)
         theta = self.initial_theta1_rad

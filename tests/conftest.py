@@ -19,3 +19,9 @@ def plant():
     mbp, _ = add_dozer_plant(builder)
     mbp._test_builder = builder  # keep the owning builder alive with the plant
     return mbp
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers", "slow: full closed-loop scenario runs (a minute or two each); they run in CI, "
+                   "deselect locally with -m 'not slow'")

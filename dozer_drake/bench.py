@@ -1,0 +1,330 @@
+"""Closed-loop benchmark of the NMPC's solvers on the shipped scenarios.
+
+    python -m dozer_drake.bench [--scenarios stationary trench]
+                                [--configs drake-snopt drake-ipopt casadi-ipopt]
+                                [--repeats N] [--json FILE]
+
+Each configuration runs the whole closed-loop scenario (`outputs.resolve_scenario` and
+`simulation.simulate`) with the NMPC solving through it:
+
+  drake-snopt        SNOPT through MathematicalProgram, numba prediction model (the default)
+  drake-ipopt        IPOPT (limited-memory Hessian) through MathematicalProgram, numba model
+  casadi-ipopt       the identical OCP built in CasADi, IPOPT with the exact Hessian
+                     (dozer_drake.casadi_peer; needs the `bench` extra)
+  drake-snopt-numpy  SNOPT with the numpy prediction model (the reference backend; slow)
+
+Per run it reports, from the controller's solve log: the solve wall times (median, p95, p99,
+max, in ms, each solve's set-up and preconditioner included), the mean solver effort per solve
+(SolveRecord.cost_evaluations: prediction-model rollouts for the Drake configurations, IPOPT
+iterations for casadi-ipopt), and the fallbacks (failed solves); from the run: the simulation
+wall time and real-time factor (simulated s per wall s, build excluded; `setup_s` is the
+diagram build before it, CasADi's graph and derivatives or numba's cache load included); and
+the world-frame tracking error of the blade edge (`metrics.world_error`: the plant's edge
+against scenario.reference at t, or at the edge's world x). `edge_dz_vs_snopt_max_m` is the
+largest difference of the edge's world elevation from the drake-snopt run of the same
+scenario and repeat. With --repeats N every configuration runs N times and each statistic is
+the median of its N per-run values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import logging
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+CONFIGS = {
+    "drake-snopt": {"solver": "snopt", "model_backend": "numba"},
+    "drake-ipopt": {"solver": "ipopt", "model_backend": "numba"},
+    "casadi-ipopt": {"solver": "casadi-ipopt", "model_backend": "numba"},
+    "drake-snopt-numpy": {"solver": "snopt", "model_backend": "numpy"},
+}
+"""Benchmark configurations: the Nmpc fields each one sets."""
+
+DEFAULT_SCENARIOS = ("stationary", "trench")
+DEFAULT_CONFIGS = ("drake-snopt", "drake-ipopt", "casadi-ipopt")
+BASELINE = "drake-snopt"
+
+STAT_KEYS = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
+             "iterations_mean", "failures", "setup_s", "wall_s", "realtime_factor",
+             "world_error_max_m", "world_error_rms_m", "edge_dz_vs_snopt_max_m")
+
+
+def casadi_available() -> bool:
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _version(package: str) -> str | None:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def machine_info() -> dict:
+    """What the timings were measured on."""
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count()
+    return {
+        "cpu_count": os.cpu_count(),
+        "cpus_usable": usable,
+        "processor": platform.processor() or platform.machine(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "drake": _version("drake"),
+        "casadi": _version("casadi"),
+        "numba": _version("numba"),
+        "numpy": _version("numpy"),
+    }
+
+
+def configured_scenario(name: str, config: str):
+    """The scenario `name` (shipped name or YAML path) with the configuration's NMPC settings."""
+    from dozer_drake.outputs import resolve_scenario
+
+    scenario = resolve_scenario(name)
+    if scenario.controller != "nmpc":
+        raise ValueError(f"scenario {scenario.name!r} uses controller {scenario.controller!r}: "
+                         "the benchmark needs an NMPC scenario")
+    nmpc = dataclasses.replace(scenario.nmpc, **CONFIGS[config])
+    return dataclasses.replace(scenario, nmpc=nmpc)
+
+
+def run_statistics(result, setup_s: float) -> dict:
+    """One run's statistics (see the module docstring)."""
+    from dozer_drake import metrics
+
+    log = result.solve_log
+    wall_ms = log.array("wall_ms")
+    error = metrics.world_error(result)
+    wall = result.wall_time_s
+    return {
+        "solves": len(log.records),
+        "solve_ms_median": float(np.median(wall_ms)),
+        "solve_ms_p95": float(np.percentile(wall_ms, 95)),
+        "solve_ms_p99": float(np.percentile(wall_ms, 99)),
+        "solve_ms_max": float(np.max(wall_ms)),
+        "iterations_mean": float(np.mean(log.array("cost_evaluations"))),
+        "failures": int(log.failures),
+        "setup_s": float(setup_s),
+        "wall_s": float(wall),
+        "realtime_factor": result.scenario.duration_s / wall if wall > 0 else float("inf"),
+        "world_error_max_m": float(np.max(np.abs(error))),
+        "world_error_rms_m": float(np.sqrt(np.mean(error**2))),
+        "edge_dz_vs_snopt_max_m": None,
+    }
+
+
+class _OncePerMessage(logging.Filter):
+    """Lets each distinct log message through once and counts the repeats (Drake's IPOPT
+    wrapper warns at every iteration-limit hit; the failures column counts those solves)."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen: set[str] = set()
+        self.repeats = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        if message in self.seen:
+            self.repeats += 1
+            return False
+        self.seen.add(message)
+        return True
+
+
+@contextlib.contextmanager
+def _drake_warnings_once():
+    logger = logging.getLogger("drake")
+    once = _OncePerMessage()
+    logger.addFilter(once)
+    try:
+        yield once
+    finally:
+        logger.removeFilter(once)
+
+
+def run_once(name: str, config: str):
+    """Simulates the scenario once in the configuration: (statistics, edge elevation log)."""
+    from dozer_drake.simulation import simulate
+
+    scenario = configured_scenario(name, config)
+    start = time.perf_counter()
+    result = simulate(scenario)
+    setup_s = time.perf_counter() - start - result.wall_time_s
+    return run_statistics(result, setup_s), result.logs["edge_position"][:, 1].copy()
+
+
+def _label(name: str) -> str:
+    """A scenario argument as shown: a YAML path by its file stem, a shipped name as is."""
+    path = Path(name)
+    return path.stem if path.suffix in (".yaml", ".yml") else name
+
+
+def _median(values):
+    values = [v for v in values if v is not None]
+    if not values:
+        return None
+    return float(np.median(values))
+
+
+def benchmark(scenarios: Sequence[str], configs: Sequence[str], repeats: int = 1,
+              stream=sys.stdout) -> list[dict]:
+    """Runs every scenario in every configuration `repeats` times; one row per (scenario,
+    config) with the medians of the per-run statistics, the per-run values and the machine."""
+    machine = machine_info()
+    rows = []
+    for name in scenarios:
+        runs: dict[str, list[dict]] = {config: [] for config in configs}
+        for repeat in range(repeats):
+            baseline_z = None
+            # The baseline first, so every other run of this repeat can be compared with it.
+            for config in sorted(configs, key=lambda c: c != BASELINE):
+                with _drake_warnings_once() as once:
+                    stats, edge_z = run_once(name, config)
+                if config == BASELINE:
+                    baseline_z = edge_z
+                if baseline_z is not None and baseline_z.shape == edge_z.shape:
+                    stats["edge_dz_vs_snopt_max_m"] = float(np.max(np.abs(edge_z - baseline_z)))
+                runs[config].append(stats)
+                print(f"  {_label(name)} / {config} run {repeat + 1}/{repeats}: "
+                      f"median solve {stats['solve_ms_median']:.2f} ms, max "
+                      f"{stats['solve_ms_max']:.1f} ms, wall {stats['wall_s']:.1f} s, "
+                      f"failures {stats['failures']}", file=stream, flush=True)
+                if once.repeats:
+                    print(f"    ({once.repeats} repeated Drake log messages not shown)",
+                          file=stream, flush=True)
+        for config in configs:
+            row = {"scenario": _label(name), "config": config, **CONFIGS[config],
+                   "repeats": repeats}
+            row.update({key: _median([run[key] for run in runs[config]]) for key in STAT_KEYS})
+            row["solves"] = int(row["solves"])
+            row["failures"] = int(row["failures"])
+            row["per_run"] = runs[config]
+            row["machine"] = machine
+            rows.append(row)
+    return rows
+
+
+def _mm(value):
+    return "-" if value is None else f"{1e3 * value:.3f}"
+
+
+def _um(value):
+    return "-" if value is None else f"{1e6 * value:.3f}"
+
+
+def format_table(rows: list[dict]) -> str:
+    """The rows as a fixed-width table (times in ms, errors in mm, edge differences in um)."""
+    header = (f"{'scenario':<11} {'config':<18} {'solves':>6} {'med ms':>8} {'p95 ms':>8} "
+              f"{'p99 ms':>8} {'max ms':>8} {'it/sol':>7} {'fail':>4} {'setup s':>7} "
+              f"{'wall s':>7} {'RTF':>6} {'err max mm':>10} {'err rms mm':>10} "
+              f"{'dz vs snopt um':>14}")
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        lines.append(
+            f"{r['scenario']:<11} {r['config']:<18} {r['solves']:>6d} "
+            f"{r['solve_ms_median']:>8.2f} {r['solve_ms_p95']:>8.2f} {r['solve_ms_p99']:>8.2f} "
+            f"{r['solve_ms_max']:>8.2f} {r['iterations_mean']:>7.1f} {r['failures']:>4d} "
+            f"{r['setup_s']:>7.2f} {r['wall_s']:>7.2f} {r['realtime_factor']:>6.3f} "
+            f"{_mm(r['world_error_max_m']):>10} {_mm(r['world_error_rms_m']):>10} "
+            f"{_um(r['edge_dz_vs_snopt_max_m']):>14}")
+    return "\n".join(lines)
+
+
+def ratio_lines(rows: list[dict], config: str = "casadi-ipopt",
+                baseline: str = BASELINE) -> list[str]:
+    """Median solve time of `config` over `baseline`'s, per scenario, both from this run."""
+    lines = []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
+        by_config = {r["config"]: r for r in rows if r["scenario"] == name}
+        if config in by_config and baseline in by_config:
+            ratio = by_config[config]["solve_ms_median"] / by_config[baseline]["solve_ms_median"]
+            lines.append(f"{name}: median solve time {config} / {baseline} = {ratio:.1f}")
+    return lines
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Declares the benchmark's arguments (shared by `python -m dozer_drake.bench` and a
+    `dozer-drake bench` subcommand) and sets `func` to `run`."""
+    parser.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS),
+                        metavar="SCENARIO", help="shipped NMPC scenarios or YAML files "
+                        f"(default: {' '.join(DEFAULT_SCENARIOS)})")
+    parser.add_argument("--configs", nargs="+", default=list(DEFAULT_CONFIGS),
+                        choices=list(CONFIGS), metavar="CONFIG",
+                        help=f"configurations, from {', '.join(CONFIGS)} "
+                        f"(default: {' '.join(DEFAULT_CONFIGS)})")
+    parser.add_argument("--repeats", type=int, default=1, metavar="N",
+                        help="runs per configuration; statistics are medians over them")
+    parser.add_argument("--json", metavar="FILE", default=None,
+                        help="write the rows (a JSON list, machine info in each) to FILE")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def add_subcommand(subparsers) -> None:
+    """Registers `bench` on a cli subparsers object (see dozer_drake.cli)."""
+    configure_parser(subparsers.add_parser(
+        "bench", help="benchmark the NMPC's solvers in closed loop",
+        description=__doc__.split("\n\n")[0]))
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.repeats < 1:
+        print("bench: --repeats must be >= 1", file=sys.stderr)
+        return 2
+    configs = list(dict.fromkeys(args.configs))
+    if not casadi_available():
+        skipped = [c for c in configs if CONFIGS[c]["solver"] == "casadi-ipopt"]
+        if skipped:
+            print(f"bench: casadi is not installed (pip install '.[bench]'): skipping "
+                  f"{', '.join(skipped)}", file=sys.stderr)
+        configs = [c for c in configs if c not in skipped]
+    if not configs:
+        print("bench: no configuration left to run", file=sys.stderr)
+        return 2
+    machine = machine_info()
+    print("bench: " + ", ".join(f"{k} {v}" for k, v in machine.items()), flush=True)
+    try:
+        rows = benchmark(args.scenarios, configs, args.repeats)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"bench: error: {error}", file=sys.stderr)
+        return 2
+    print()
+    print(f"median over {args.repeats} run(s) per configuration; it/sol = rollouts per solve "
+          "(drake-*) or IPOPT iterations per solve (casadi-ipopt)")
+    print(format_table(rows))
+    for line in ratio_lines(rows):
+        print(line)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+        print(f"rows written to {args.json}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = configure_parser(argparse.ArgumentParser(
+        prog="python -m dozer_drake.bench", description=__doc__.split("\n\n")[0],
+        epilog="See the module docstring for what each statistic means."))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""The CasADi peer (dozer_drake.casadi_peer) poses the NMPC's own problem: its rollout equals the
+numpy prediction model's, its cost equals NmpcProblem's, and IPOPT on it reaches the optimum
+SNOPT reaches through NmpcController."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+ca = pytest.importorskip("casadi")
+
+from dozer_drake import physics  # noqa: E402
+from dozer_drake.casadi_peer import CasadiOcp  # noqa: E402
+from dozer_drake.nmpc import NmpcController, NmpcProblem  # noqa: E402
+from dozer_drake.parameters import MachineParams  # noqa: E402
+from dozer_drake.prediction import ModelSmoothing, PredictionModel, model_state  # noqa: E402
+from dozer_drake.scenario import Nmpc  # noqa: E402
+
+P = MachineParams()
+SETTINGS = Nmpc()
+SMOOTHING = ModelSmoothing(SETTINGS.friction_smoothing_m_s, SETTINGS.opening_smoothing)
+JOINT_RANGE = physics.joint_range(P.arm, P.cylinder)
+NP, NC = SETTINGS.prediction_horizon, SETTINGS.control_horizon
+MPA = 1e6
+
+# (theta, theta_dot, p_a [Pa], p_b [Pa], x_v, x_v_dot): lowering with the valve open, raising
+# at a large opening, at rest with the valve nearly centred, chamber A below the return
+# pressure (make-up valve), chamber B above the relief setting. (Not past the end of stroke: the
+# end stop's stiffness makes RK4 at Ts / substeps diverge there, in every backend alike.)
+STATES = [
+    (0.02, -0.05, 2.0e6, 8.0e6, 0.45, 1.5),
+    (0.10, 0.08, 12.0e6, 4.0e6, -0.72, -3.0),
+    (0.05, 0.0, 5.0e6, 9.683e6, 0.05, 0.1),
+    (-0.10, -0.10, 0.2e6, 6.0e6, 0.8, 0.0),
+    (0.15, 0.02, 3.0e6, 25.5e6, 0.32, 0.4),
+]
+PLANS = [np.array([0.6, 0.3, -0.2, 0.1, 0.9]), np.array([-1.0, -1.0, 0.5, 1.0, 1.0]),
+         np.zeros(NC)]
+
+
+@pytest.fixture(scope="module")
+def ocp():
+    return CasadiOcp(P, SETTINGS, JOINT_RANGE, SMOOTHING)
+
+
+@pytest.fixture(scope="module")
+def numpy_model():
+    return PredictionModel(P, SETTINGS.sample_time_s, SETTINGS.substeps, SMOOTHING,
+                           backend="numpy")
+
+
+def _model_state(state):
+    return model_state(*state)
+
+
+def test_build_leaves_casadi_as_it_was(ocp):
+    assert not hasattr(ca.SX, "real")
+    with pytest.raises(TypeError):
+        ca.SX.sym("a") | ca.SX.sym("b")
+    assert ocp.build_time_s > 0
+
+
+@pytest.mark.parametrize("state", STATES)
+@pytest.mark.parametrize("plan_index", range(len(PLANS)))
+@pytest.mark.parametrize("tau_ext, pitch", [(0.0, 0.0), (2.0e4, -0.06)])
+def test_rollout_equals_numpy_model(ocp, numpy_model, state, plan_index, tau_ext, pitch):
+    x0, plan = _model_state(state), PLANS[plan_index]
+    numpy_model.tau_ext_n_m, numpy_model.body_pitch_rad = tau_ext, pitch
+    expected = numpy_model.rollout(x0, plan, NP)
+    got = np.asarray(ocp.rollout_function(x0, plan, tau_ext, pitch))
+    assert got.shape == (NP, 6)
+    scale = np.maximum(np.abs(expected), 1e-3 * np.max(np.abs(expected), axis=0))
+    np.testing.assert_array_less(np.abs(got - expected) / scale, 1e-10)
+
+
+@pytest.mark.parametrize("state", STATES)
+@pytest.mark.parametrize("plan_index", range(len(PLANS)))
+def test_cost_equals_nmpc_problem(ocp, numpy_model, state, plan_index):
+    numpy_model.tau_ext_n_m, numpy_model.body_pitch_rad = 0.0, 0.0
+    problem = NmpcProblem(numpy_model, SETTINGS, JOINT_RANGE)
+    x0, plan = _model_state(state), PLANS[plan_index]
+    reference = state[0] + np.linspace(-0.01, 0.02, NP)
+    problem.set_problem(x0, reference, np.zeros(NC))
+    expected = problem.cost(plan)
+    got = float(ocp.cost_function(plan, x0, reference, 0.0, 0.0))
+    assert got == pytest.approx(expected, rel=1e-10)
+
+
+def test_weights_are_nmpc_problems(ocp, numpy_model):
+    problem = NmpcProblem(numpy_model, SETTINGS, JOINT_RANGE)
+    np.testing.assert_array_equal(ocp.error_weights, problem.error_weights)
+    assert ocp.input_weight == problem.input_weight
+    np.testing.assert_array_equal(ocp.difference, problem.difference)
+
+
+def test_solve_reaches_snopts_optimum():
+    """Lowering with the valve open (outside the deadband), asked to keep lowering at 0.1 rad/s:
+    a well-posed problem with an interior optimum, where both solvers must find the same plan."""
+    state = np.array(STATES[0])
+    reference = state[0] - 0.004 * np.arange(1, NP + 1)
+    previous_plan = np.zeros(NC)
+    snopt = NmpcController(P, SETTINGS, JOINT_RANGE)
+    peer = NmpcController(P, dataclasses.replace(SETTINGS, solver="casadi-ipopt"), JOINT_RANGE)
+    plan_snopt, record_snopt = snopt.solve(0.0, state, reference, 0.0, previous_plan)
+    plan_peer, record_peer = peer.solve(0.0, state, reference, 0.0, previous_plan)
+    assert record_snopt.success and record_peer.success, (record_snopt, record_peer)
+    assert not record_peer.fallback
+    assert record_peer.status == "Solve_Succeeded"
+    assert record_peer.cost_evaluations > 0  # IPOPT's iteration count
+    assert np.all(np.abs(plan_peer) < 1.0)  # interior: the box is not what decides it
+    np.testing.assert_allclose(plan_peer, plan_snopt, atol=1e-4)
+    assert record_peer.cost == pytest.approx(record_snopt.cost, rel=1e-6)
+    # The peer's reported cost is its own NLP's value at its plan.
+    assert record_peer.cost == pytest.approx(
+        float(peer._peer.cost_function(plan_peer, _model_state(state), reference, 0.0, 0.0)),
+        rel=1e-12)

@@ -1,0 +1,319 @@
+"""NmpcController and its NmpcProblem (paper Sec. III, eqs. 13-15): the cost against eq. (15) by
+hand and its gradient against finite differences, a closed loop on the prediction model, input
+bounds and the joint-range constraint, failure handling, and the periodic zero-order hold."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from dozer_drake import physics
+from dozer_drake.nmpc import NmpcController
+from dozer_drake.parameters import MachineParams
+from dozer_drake.prediction import ModelSmoothing, PredictionModel
+from dozer_drake.scenario import Nmpc
+
+P = MachineParams()
+SETTINGS = Nmpc()
+TS, NP, NC = SETTINGS.sample_time_s, SETTINGS.prediction_horizon, SETTINGS.control_horizon
+JOINT_RANGE = physics.joint_range(P.arm, P.cylinder)
+MPA = 1e6
+
+
+@pytest.fixture(scope="module")
+def controller():
+    return NmpcController(P, SETTINGS, JOINT_RANGE)
+
+
+def _independent_model(settings=SETTINGS):
+    """A prediction model built here with the controller's settings (not the controller's own)."""
+    return PredictionModel(P, settings.sample_time_s, settings.substeps,
+                           ModelSmoothing(settings.friction_smoothing_m_s,
+                                          settings.opening_smoothing))
+
+
+def _holding_state_pa(theta, p_a_pa=5.0e6):
+    """Measured state (pressures in Pa) at rest, valve centred, holding the blade at theta."""
+    p_a, p_b = physics.holding_pressures(P.arm, P.cylinder, theta, p_a_pa)
+    return np.array([theta, 0.0, p_a, p_b, 0.0, 0.0])
+
+
+def _to_model(state_pa):
+    return np.array([state_pa[0], state_pa[1], state_pa[2] / MPA, state_pa[3] / MPA,
+                     state_pa[4], state_pa[5]])
+
+
+def _to_measured(x_model):
+    return np.array([x_model[0], x_model[1], x_model[2] * MPA, x_model[3] * MPA, x_model[4],
+                     x_model[5]])
+
+
+RNG = np.random.default_rng(7)
+_MOVING = np.array([0.0346, -0.0301, 0.396, 3.794, 0.4, 0.0])  # lowering, MPa units
+PROBLEMS = [
+    ("rest, ramp reference", _to_model(_holding_state_pa(0.05)),
+     np.linspace(0.052, 0.07, NP), RNG.uniform(-1.0, 1.0, NC)),
+    ("rest, deadband inputs", _to_model(_holding_state_pa(-0.05, 2.0e6)),
+     np.full(NP, -0.06), RNG.uniform(-0.1, 0.1, NC)),
+    ("lowering, random inputs", _MOVING, np.linspace(0.03, 0.0, NP),
+     RNG.uniform(-1.0, 1.0, NC)),
+]
+
+
+def _eq_15_by_hand(settings, x0, reference, inputs):
+    """J_R of eq. (15) from a rollout: Q 2^(k-1) for k = 1..Np-1, W at Np, R on u_{n-1} - u_n
+    for n = 1..Nc (u_Nc = u_{Nc-1}, held), all times cost_scale."""
+    theta = _independent_model(settings).rollout(x0, inputs, settings.prediction_horizon)[:, 0]
+    total = 0.0
+    for k in range(1, settings.prediction_horizon):
+        total += settings.q_weight * 2.0 ** (k - 1) * (reference[k - 1] - theta[k - 1]) ** 2
+    total += settings.w_weight * (reference[-1] - theta[-1]) ** 2
+    held = list(inputs) + [inputs[-1]]
+    for n in range(1, settings.control_horizon + 1):
+        total += settings.r_weight * (held[n - 1] - held[n]) ** 2
+    return settings.cost_scale * total
+
+
+@pytest.mark.parametrize("name, x0, reference, inputs", PROBLEMS, ids=[p[0] for p in PROBLEMS])
+def test_cost_is_eq_15(name, x0, reference, inputs):
+    # Weights set apart from each other (and R large enough to matter) so that a swapped or
+    # misplaced weight shows.
+    settings = dataclasses.replace(SETTINGS, q_weight=7.0, w_weight=93.0, r_weight=0.37,
+                                   cost_scale=25.0)
+    problem = NmpcController(P, settings, JOINT_RANGE).problem
+    problem.set_problem(x0, reference, np.zeros(NC))
+    expected = _eq_15_by_hand(settings, x0, reference, inputs)
+    assert problem.cost(inputs) == pytest.approx(expected, rel=1e-12)
+    assert problem.cost_and_gradient(inputs)[0] == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("name, x0, reference, inputs", PROBLEMS, ids=[p[0] for p in PROBLEMS])
+def test_cost_gradient_equals_finite_differences(controller, name, x0, reference, inputs):
+    problem = controller.problem
+    problem.set_problem(x0, reference, np.clip(inputs + 0.1, -1.0, 1.0))
+    cost, gradient = problem.cost_and_gradient(inputs)
+    assert gradient.shape == (NC,)
+
+    def central(h):
+        out = np.zeros(NC)
+        for j in range(NC):
+            e = np.zeros(NC)
+            e[j] = h
+            out[j] = (problem.cost(inputs + e) - problem.cost(inputs - e)) / (2 * h)
+        return out
+
+    h = 2e-5
+    expected = (4.0 * central(h / 2) - central(h)) / 3.0  # Richardson: truncation O(h^4)
+    assert np.max(np.abs(gradient - expected)) <= 1e-6 * np.max(np.abs(expected))
+    # The cached value at the evaluated inputs is still the cost there (no stale cache).
+    assert problem.cost(inputs) == cost
+
+
+def test_closed_loop_on_the_prediction_model_converges(controller):
+    """The prediction model as the plant (no mismatch), a constant reference 0.02 rad above the
+    start: the error must fall below 1e-4 rad (0.34 mm at the edge) within 1 s and stay there
+    for the next second. The model's
+    deadband has a small slope (rounded corners), so no deadband limit cycle or offset is
+    expected beyond the solver's tolerance."""
+    plant = _independent_model()
+    theta0 = 0.05
+    x = _to_model(_holding_state_pa(theta0))
+    reference = np.full(NP, theta0 + 0.02)
+    plan = np.zeros(NC)
+    errors, commands = [], []
+    for k in range(50):
+        plan, record = controller.solve(k * TS, _to_measured(x), reference, 0.0, plan)
+        assert record.success and not record.fallback, record
+        assert record.command == plan[0]
+        commands.append(plan[0])
+        x = plant.step(x, plan[0])
+        errors.append(reference[0] - x[0])
+    errors, commands = np.abs(errors), np.array(commands)
+    assert np.all(errors[24:] < 1e-4)  # from 1 s on
+    assert errors[-1] < 0.01 * errors[0]  # more than 99 % of the step removed
+    assert errors[-1] <= errors[24]  # and still converging, no limit cycle
+    assert np.all(np.abs(commands) <= 1.0)
+    assert commands[0] == pytest.approx(-1.0, abs=1e-6)  # raising a 0.02 rad error saturates
+    # The spool holds still inside the plant valve's deadband (where the real valve is closed):
+    # the model's rounded deadband asks for a small holding command against its own leak.
+    deadband = min(t.deadband() for t in (P.valve.table_pa, P.valve.table_pb, P.valve.table_at,
+                                          P.valve.table_bt))
+    assert abs(x[4]) < deadband and abs(x[5]) < 0.05
+
+
+@pytest.mark.parametrize("offset, saturated", [(0.1, -1.0), (-0.1, 1.0)])
+def test_plan_respects_the_input_bounds(controller, offset, saturated):
+    """A 0.1 rad step reference asks for more than full valve opening: the plan saturates at the
+    bound (u < 0 raises the blade) and never beyond it."""
+    theta0 = 0.05
+    state = _holding_state_pa(theta0)
+    plan, record = controller.solve(0.0, state, np.full(NP, theta0 + offset), 0.0, np.zeros(NC))
+    assert record.success
+    assert np.all(np.abs(plan) <= 1.0)
+    assert plan[0] == pytest.approx(saturated, abs=1e-6)
+    # The plan is what the problem would rate best among its neighbours inside the box.
+    problem = controller.problem
+    problem.set_problem(_to_model(state), np.full(NP, theta0 + offset), plan)
+    _, gradient = problem.cost_and_gradient(plan)
+    assert gradient[0] * saturated < 0  # pushing further would lower the cost: the bound binds
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: the RK4 prediction (4 substeps of 10 ms) diverges "
+                   "once the piston reaches its end stop (stop damping 2e6 N s/m gives the joint "
+                   "a ~690 1/s rate, beyond RK4's 279 1/s), so near the stroke end the cost is "
+                   "inf/NaN and SNOPT stops with kSolverSpecificError: fallback instead of a plan "
+                   "that approaches the limit. See test_prediction.py.")
+def test_joint_range_constraint_near_the_stroke_end(controller):
+    """From 0.01 rad below full retraction with a reference beyond it, the plan must raise the
+    blade towards the limit without predicting it past the limit."""
+    lo, hi = JOINT_RANGE
+    state = _holding_state_pa(hi - 0.01)
+    plan, record = controller.solve(0.0, state, np.full(NP, hi + 0.1), 0.0, np.zeros(NC))
+    assert record.success
+    theta = _independent_model().rollout(_to_model(state), plan, NP)[:, 0]
+    assert np.max(theta) <= hi + 1e-5
+    assert theta[-1] > hi - 0.005  # it did move towards the limit
+
+
+# --- Failure handling ----------------------------------------------------------------------
+
+PREVIOUS_PLAN = np.array([0.3, -0.2, 0.5, 1.4, -0.1])  # 1.4: the warm start is clipped to the box
+
+
+def _shifted(plan):
+    return np.clip(np.append(plan[1:], plan[-1]), -1.0, 1.0)
+
+
+@pytest.mark.parametrize("what", ["state", "reference", "state inf"])
+def test_non_finite_measurement_applies_the_shifted_previous_plan(controller, what):
+    theta0 = 0.05
+    state = _holding_state_pa(theta0)
+    reference = np.full(NP, theta0 + 0.01)
+    if what == "state":
+        state[2] = np.nan
+    elif what == "reference":
+        reference[4] = np.nan
+    else:
+        state[0] = np.inf
+    plan, record = controller.solve(1.2, state, reference, 0.0, PREVIOUS_PLAN)
+    np.testing.assert_array_equal(plan, [-0.2, 0.5, 1.0, -0.1, -0.1])
+    np.testing.assert_array_equal(plan, _shifted(PREVIOUS_PLAN))
+    assert record.fallback and not record.success
+    assert record.time_s == 1.2
+    assert record.command == -0.2 and math.isfinite(record.command)
+    assert np.all(np.isfinite(plan))
+
+
+def test_solver_failure_applies_the_shifted_previous_plan():
+    """One SNOPT major iteration cannot converge a 0.05 rad step: the solve reports failure and
+    the shifted previous plan is applied, not the unconverged iterate."""
+    settings = dataclasses.replace(SETTINGS, max_iterations=1)
+    controller = NmpcController(P, settings, JOINT_RANGE)
+    theta0 = 0.05
+    plan, record = controller.solve(0.0, _holding_state_pa(theta0), np.full(NP, theta0 + 0.05),
+                                    0.0, PREVIOUS_PLAN)
+    assert not record.success and record.fallback
+    np.testing.assert_array_equal(plan, _shifted(PREVIOUS_PLAN))
+
+
+def test_leaf_system_update_with_nan_state_outputs_the_shifted_plan(controller):
+    """Through the system's own periodic update: the new discrete state is [u_0; plan] of the
+    shifted previous plan, the logged record a fallback."""
+    context = controller.CreateDefaultContext()
+    controller.GetInputPort("state").FixValue(context, np.full(6, np.nan))
+    controller.GetInputPort("reference").FixValue(context, np.zeros(NP))
+    controller.GetInputPort("tau_ext").FixValue(context, [0.0])
+    context.get_mutable_discrete_state(1).SetFromVector(PREVIOUS_PLAN)
+    count = len(controller.solve_log.records)
+    update = controller.EvalUniquePeriodicDiscreteUpdate(context)
+    np.testing.assert_array_equal(update.get_vector(1).CopyToVector(), _shifted(PREVIOUS_PLAN))
+    assert update.get_vector(0).GetAtIndex(0) == -0.2
+    assert len(controller.solve_log.records) == count + 1
+    assert controller.solve_log.records[-1].fallback
+    assert controller.solve_log.failures >= 1
+
+
+# --- The LeafSystem: periodic solve, zero-order hold ---------------------------------------
+
+
+def _diagram(reference_system):
+    builder = DiagramBuilder()
+    controller = builder.AddSystem(NmpcController(P, SETTINGS, JOINT_RANGE))
+    theta0 = 0.05
+    state = builder.AddSystem(ConstantVectorSource(_holding_state_pa(theta0)))
+    tau_ext = builder.AddSystem(ConstantVectorSource([0.0]))
+    reference = builder.AddSystem(reference_system)
+    builder.Connect(state.get_output_port(), controller.GetInputPort("state"))
+    builder.Connect(reference.get_output_port(), controller.GetInputPort("reference"))
+    builder.Connect(tau_ext.get_output_port(), controller.GetInputPort("tau_ext"))
+    logger = LogVectorOutput(controller.GetOutputPort("command"), builder, 0.005)
+    return builder.Build(), controller, logger
+
+
+def _check_zero_order_hold(log, records):
+    """Every logged command is the command of the latest solve strictly before the sample (a
+    publish at t_k sees the value held since t_{k-1}; the update at t_k follows it), and the
+    default 0 before the first solve."""
+    times, values = log.sample_times(), log.data()[0]
+    solve_times = np.array([r.time_s for r in records])
+    for t, value in zip(times, values, strict=True):
+        earlier = np.nonzero(solve_times < t - 1e-9)[0]
+        expected = records[earlier[-1]].command if earlier.size else 0.0
+        assert value == expected, (t, value, expected)
+
+
+def test_solves_at_multiples_of_ts_with_a_zero_order_hold():
+    theta0 = 0.05
+    diagram, controller, logger = _diagram(
+        ConstantVectorSource(np.linspace(theta0 + 0.002, theta0 + 0.02, NP)))
+    period, offset = (controller.GetUniquePeriodicDiscreteUpdateAttribute().period_sec(),
+                      controller.GetUniquePeriodicDiscreteUpdateAttribute().offset_sec())
+    assert (period, offset) == (TS, 0.0)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.2)
+    records = controller.solve_log.records
+    # Solves at 0, 0.04, ..., 0.16: the update due at exactly t = 0.2 = 5 Ts is not processed by
+    # AdvanceTo(0.2), it is the first thing the next step does.
+    assert len(records) == 5
+    simulator.AdvanceTo(0.21)
+    assert len(records) == 1 + math.floor(0.21 / TS) == 6
+    np.testing.assert_allclose([r.time_s for r in records], TS * np.arange(6), rtol=0,
+                               atol=1e-12)
+    assert all(r.success for r in records)
+    context = simulator.get_context()
+    log = logger.FindLog(context)
+    _check_zero_order_hold(log, records)
+    # The output now holds the last solve's command.
+    command = controller.GetOutputPort("command").Eval(
+        controller.GetMyContextFromRoot(context))[0]
+    assert command == records[-1].command
+
+
+def test_zero_order_hold_with_a_moving_reference():
+    """A reference rising at 0.01 rad/s makes every solve's command differ, so the hold shows:
+    the logged command is piecewise constant with jumps only just after multiples of Ts."""
+    theta0 = 0.05
+    times = np.array([0.0, 1.0])
+    values = np.vstack([theta0 + 2e-4 * np.arange(1, NP + 1) + 0.01 * times[i]
+                        for i in range(2)]).T
+    source = TrajectorySource(PiecewisePolynomial.FirstOrderHold(times, values))
+    diagram, controller, logger = _diagram(source)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.21)
+    records = controller.solve_log.records
+    assert len(records) == 6
+    commands = np.array([r.command for r in records])
+    assert np.all(np.abs(np.diff(commands)) > 1e-6)  # the test can tell the solves apart
+    log = logger.FindLog(simulator.get_context())
+    _check_zero_order_hold(log, records)
+    values = log.data()[0]
+    jumps = log.sample_times()[1:][np.diff(values) != 0]
+    # Every change shows at the first log sample after a solve time.
+    np.testing.assert_allclose(jumps, TS * np.arange(len(jumps)) + 0.005, atol=1e-9)

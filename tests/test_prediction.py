@@ -1,0 +1,370 @@
+"""PredictionModel (paper eqs. 13-14): its continuous dynamics against the plant's own systems
+and the MultibodyPlant, its exact sensitivities against finite differences, RK4 substep
+convergence, the input held after Nc, and a closed valve holding still."""
+
+import functools
+
+import numpy as np
+import pytest
+
+from dozer_drake import physics
+from dozer_drake.hydraulics import CylinderHydraulics
+from dozer_drake.parameters import MachineParams
+from dozer_drake.plant import ARM_JOINT
+from dozer_drake.prediction import ModelSmoothing, PredictionModel
+from dozer_drake.scenario import Nmpc
+from dozer_drake.valve import SpoolValve
+
+P = MachineParams()
+SETTINGS = Nmpc()
+TS, NP, NC = SETTINGS.sample_time_s, SETTINGS.prediction_horizon, SETTINGS.control_horizon
+DEFAULT_SMOOTHING = ModelSmoothing(SETTINGS.friction_smoothing_m_s, SETTINGS.opening_smoothing)
+# The plant's exact forms as closely as the model can take them: the plant's own 1 mm/s friction
+# band, and opening and limit-valve corners rounded over widths so small that, at states at least
+# 1e-3 of spool travel / 1 kPa away from a corner, the rounding differs from the kink by less
+# than 1e-15 relative (see _rounding_gap).
+PLANT_FORMS = ModelSmoothing(friction_velocity_m_s=P.cylinder.friction_regularization_m_s,
+                             opening_smoothing=1e-9, limit_valve_smoothing_pa=1e-6)
+# The plant's exactly closed deadband with the controller's friction band: RK4 at Ts / 4 is
+# unstable at rest with the plant's 1 mm/s band (the friction's slope f_s / w gives the joint a
+# damping rate count J^2 f_s / (w J_b) = 756 1/s, beyond RK4's 2.79 / h = 279 1/s), so a
+# multi-step rollout takes the 5 mm/s band (151 1/s).
+CLOSED_DEADBAND = ModelSmoothing(friction_velocity_m_s=SETTINGS.friction_smoothing_m_s,
+                                 opening_smoothing=1e-9, limit_valve_smoothing_pa=1e-6)
+MPA = 1e6
+
+
+def _model(smoothing=DEFAULT_SMOOTHING, substeps=SETTINGS.substeps, params=P):
+    return PredictionModel(params, TS, substeps, smoothing)
+
+
+def _holding_state(theta, p_a_pa=5.0e6):
+    """At rest, valve centred, with the chamber pressures that hold the blade at theta."""
+    p_a, p_b = physics.holding_pressures(P.arm, P.cylinder, theta, p_a_pa)
+    return np.array([theta, 0.0, p_a / MPA, p_b / MPA, 0.0, 0.0])
+
+
+# (theta, theta_dot, p_a [Pa], p_b [Pa], x_v, x_v_dot, u): at rest in the deadband, lowering,
+# raising at full command, the make-up valve feeding chamber A (p_a below the 0.3 MPa return
+# pressure), the port relief open on chamber B (above 25 MPa), and the piston past full
+# retraction (theta above the 0.320 rad joint range: end stop acting).
+STATES = [
+    (0.05, 0.0, 5.0e6, 9.683e6, 0.05, 0.1, 0.08),
+    (0.02, -0.05, 2.0e6, 8.0e6, 0.45, 1.5, 0.6),
+    (0.10, 0.08, 12.0e6, 4.0e6, -0.72, -3.0, -0.9),
+    (-0.10, -0.10, 0.2e6, 6.0e6, 0.8, 0.0, 1.0),
+    (0.15, 0.02, 3.0e6, 25.5e6, 0.32, 0.4, 0.3),
+    (0.325, 0.01, 1.0e6, 7.0e6, -0.2, 0.0, -0.25),
+]
+
+
+def _plant_rates(theta, theta_dot, p_a, p_b, x_v, x_v_dot, u):
+    """The plant systems' derivatives at this state: SpoolValve's [x_v_dot, x_v_ddot] and its
+    openings, fed into CylinderHydraulics' [dp_a, dp_b] (MPa/s) and joint torque (N m)."""
+    valve = SpoolValve(P.valve)
+    valve_context = valve.CreateDefaultContext()
+    valve_context.SetContinuousState([x_v, x_v_dot])
+    valve.GetInputPort("command").FixValue(valve_context, [u])
+    spool_rates = valve.EvalTimeDerivatives(valve_context).CopyToVector()
+    openings = valve.GetOutputPort("opening").Eval(valve_context)
+    hydraulics = CylinderHydraulics(P)
+    context = hydraulics.CreateDefaultContext()
+    hydraulics.GetInputPort("opening").FixValue(context, openings)
+    hydraulics.GetInputPort("joint_state").FixValue(context, [theta, theta_dot])
+    hydraulics.set_pressures(context, p_a, p_b)
+    pressure_rates = hydraulics.EvalTimeDerivatives(context).CopyToVector()
+    torque = hydraulics.GetOutputPort("joint_torque").Eval(context)[0]
+    return spool_rates, pressure_rates, torque
+
+
+@pytest.mark.parametrize("state", STATES)
+def test_dynamics_equal_the_plant_systems_derivatives(state):
+    theta, theta_dot, p_a, p_b, x_v, x_v_dot, u = state
+    spool_rates, pressure_rates, torque = _plant_rates(*state)
+    x = np.array([theta, theta_dot, p_a / MPA, p_b / MPA, x_v, x_v_dot])
+    xdot = _model(PLANT_FORMS).dynamics(x, u)
+    assert xdot[0] == theta_dot
+    assert xdot[4] == x_v_dot
+    np.testing.assert_allclose(xdot[5], spool_rates[1], rtol=1e-13, atol=1e-9)
+    # Pressure rates in MPa/s in both; they reach 1e5 MPa/s, so compare relatively.
+    np.testing.assert_allclose(xdot[2:4], pressure_rates, rtol=1e-11, atol=1e-9)
+    expected_theta_ddot = physics.joint_acceleration(P.arm, torque, theta)
+    np.testing.assert_allclose(xdot[1], expected_theta_ddot, rtol=1e-11, atol=1e-9)
+
+
+@pytest.mark.parametrize("tau_ext", [0.0, 2.0e4, -3.5e4])
+def test_theta_ddot_equals_the_multibody_plant_forward_dynamics(plant, tau_ext):
+    """Eq. (1) of the model against the MultibodyPlant with the body at rest: joint 1's row of
+    M vdot = g + tau gives theta_ddot = (tau + g_1 - tau_ext) / M_11 (a single revolute on a still
+    base has no bias term)."""
+    theta, theta_dot, p_a, p_b, x_v, x_v_dot, u = STATES[1]
+    _, _, torque = _plant_rates(*STATES[1])
+    context = plant.CreateDefaultContext()
+    joint = plant.GetJointByName(ARM_JOINT)
+    joint.set_angle(context, theta)
+    joint.set_angular_rate(context, theta_dot)
+    i = joint.velocity_start()
+    mass = plant.CalcMassMatrix(context)
+    gravity = plant.CalcGravityGeneralizedForces(context)
+    bias = plant.CalcBiasTerm(context)
+    expected = (torque + gravity[i] - tau_ext - bias[i]) / mass[i, i]
+    model = _model(PLANT_FORMS)
+    model.tau_ext_n_m = tau_ext
+    x = np.array([theta, theta_dot, p_a / MPA, p_b / MPA, x_v, x_v_dot])
+    assert model.dynamics(x, u)[1] == pytest.approx(expected, rel=1e-10)
+
+
+def _rounding_gap(distance, width):
+    """The most a corner rounded over width w may differ from its kink max(a, 0) at distance
+    |a|: at most w, and at most w^2 / |a| away from the corner. Any width-w rounding the model
+    may use satisfies it: softplus, w log(1 + e^(-|a|/w)) <= min(w ln 2, w e^(-|a|/w)), and the
+    hyperbolic (a + sqrt(a^2 + w^2)) / 2, gap <= min(w / 2, w^2 / (4 |a|))."""
+    distance = np.abs(np.asarray(distance, dtype=float))
+    return np.minimum(width, width**2 / np.maximum(distance, 1e-300))
+
+
+def _opening_error_bound(table, s, width):
+    """Bound on |smoothed - exact| opening of a table at travel s: each corner (breakpoint s_i
+    with slope change c_i) contributes at most |c_i| times its rounding gap."""
+    knots = np.asarray(table.spool_position)
+    slopes = np.diff(table.opening) / np.diff(knots)
+    changes = np.diff(np.concatenate([[0.0], slopes, [0.0]]))
+    return float(np.sum(np.abs(changes) * _rounding_gap(s - knots, width)))
+
+
+@pytest.mark.parametrize("state", STATES[:3])
+def test_default_smoothing_stays_within_its_corner_bounds(state):
+    """With the controller's default smoothing, the pressure rates differ from the plant's by no
+    more than the rounded corners allow: each opening by its rounding gap, each orifice flow by
+    K_v gap v(dp), each chamber rate by beta / V times that flow per cylinder; theta_ddot by the
+    tanh(v / 5 mm/s) vs tanh(v / 1 mm/s) friction difference."""
+    theta, theta_dot, p_a, p_b, x_v, x_v_dot, u = state
+    _, pressure_rates, torque = _plant_rates(*state)
+    x = np.array([theta, theta_dot, p_a / MPA, p_b / MPA, x_v, x_v_dot])
+    xdot = _model().dynamics(x, u)
+    valve, cyl, w = P.valve, P.cylinder, DEFAULT_SMOOTHING.opening_smoothing
+    kv, pt = valve.flow_coefficient_m3_s_sqrt_pa, valve.laminar_transition_pa
+
+    def flow_gap(table, s, dp):
+        return kv * _opening_error_bound(table, s, w) * abs(physics.signed_sqrt(dp, pt))
+
+    gap_a = (flow_gap(valve.table_pa, x_v, cyl.supply_pressure_pa - p_a)
+             + flow_gap(valve.table_at, -x_v, p_a - cyl.return_pressure_pa))
+    gap_b = (flow_gap(valve.table_pb, -x_v, cyl.supply_pressure_pa - p_b)
+             + flow_gap(valve.table_bt, x_v, p_b - cyl.return_pressure_pa))
+    w_p = DEFAULT_SMOOTHING.limit_valve_smoothing_pa
+    v_a, v_b = physics.chamber_volumes(cyl, physics.piston_position(P.arm, cyl, theta))
+    bounds = []
+    for gap, p, volume in ((gap_a, p_a, v_a), (gap_b, p_b, v_b)):
+        limit_gap = (cyl.makeup_conductance_m3_s_pa * _rounding_gap(cyl.return_pressure_pa - p, w_p)
+                     + cyl.relief_conductance_m3_s_pa * _rounding_gap(p - cyl.relief_pressure_pa,
+                                                                      w_p))
+        bounds.append(cyl.bulk_modulus_pa / volume * (gap / cyl.count + limit_gap) / MPA)
+    difference = np.abs(xdot[2:4] - pressure_rates)
+    assert np.all(difference <= 1.0001 * np.array(bounds) + 1e-9 * np.abs(pressure_rates))
+    # The bound means something: a few % of the metering rates here (the nearest corners 0.05
+    # of travel away, 5 widths), and a deadband leak of a few MPa/s where the plant is closed
+    # (rates while metering are 10-1000 MPa/s).
+    assert np.all(np.array(bounds) < 0.05 * np.abs(pressure_rates) + 5.0), bounds
+
+    piston_dot = physics.moment_arm(P.arm, theta) * theta_dot
+    stribeck = (cyl.coulomb_friction_n + (cyl.static_friction_n - cyl.coulomb_friction_n)
+                * np.exp(-(piston_dot / cyl.stribeck_velocity_m_s) ** 2))
+    friction_gap = stribeck * abs(np.tanh(piston_dot / DEFAULT_SMOOTHING.friction_velocity_m_s)
+                                  - np.tanh(piston_dot / cyl.friction_regularization_m_s))
+    theta_ddot_bound = (cyl.count * abs(physics.moment_arm(P.arm, theta)) * friction_gap
+                        / P.arm.inertia_about_joint_kg_m2)
+    expected = physics.joint_acceleration(P.arm, torque, theta)
+    assert abs(xdot[1] - expected) <= 1.0001 * theta_ddot_bound + 1e-10 * abs(expected)
+
+
+# --- Sensitivities -------------------------------------------------------------------------
+
+RNG = np.random.default_rng(20240611)
+_RAISING = np.array([0.062, 0.025, 6.65, 14.74, -0.4, 0.0])
+SENSITIVITY_CASES = [
+    ("rest, u = 0 (deadband)", _holding_state(0.05), np.zeros(NC)),
+    ("rest, small u (deadband)", _holding_state(0.05), np.full(NC, 0.05)),
+    ("rest, random small u", _holding_state(-0.1, 3.0e6), RNG.uniform(-0.12, 0.12, NC)),
+    # Lowering with chamber A near the return pressure: the make-up valve's rounded corner.
+    ("lowering", np.array([0.0346, -0.0301, 0.396, 3.794, 0.4, 0.0]),
+     np.array([0.4, 0.45, 0.35, 0.2, 0.1])),
+    ("raising, random u", _RAISING, RNG.uniform(-1.0, 1.0, NC)),
+    ("raising, saturating", _RAISING, np.array([-0.4, -0.6, -1.0, -1.0, -0.8])),
+]
+
+
+def _richardson_difference(model, x0, inputs, h):
+    """d x_k / d u_j by central differences of rollout, Richardson-extrapolated over h and h/2
+    (truncation O(h^4))."""
+    def central(step):
+        jac = np.zeros((NP, 6, inputs.size))
+        for j in range(inputs.size):
+            e = np.zeros(inputs.size)
+            e[j] = step
+            jac[:, :, j] = (model.rollout(x0, inputs + e, NP)
+                            - model.rollout(x0, inputs - e, NP)) / (2 * step)
+        return jac
+
+    return (4.0 * central(h / 2) - central(h)) / 3.0
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("name, x0, inputs", SENSITIVITY_CASES,
+                         ids=[c[0] for c in SENSITIVITY_CASES])
+def test_sensitivities_equal_finite_differences(name, x0, inputs, backend):
+    """The sensitivities of either backend against central differences of the (numpy)
+    rollout."""
+    if backend == "numba":
+        pytest.importorskip("numba")
+    model = _model()
+    states, sensitivity = PredictionModel(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING,
+                                          backend=backend).rollout_with_sensitivity(
+        x0, inputs, NP)
+    assert states.shape == (NP, 6) and sensitivity.shape == (NP, 6, NC)
+    np.testing.assert_allclose(states, model.rollout(x0, inputs, NP), rtol=1e-12, atol=1e-12)
+    expected = _richardson_difference(model, x0, inputs, 2e-5)
+    # Relative per state component (each of theta, rates, pressures in MPa, spool has its own
+    # scale): the error of every entry against the largest sensitivity of that component.
+    # The extrapolated differences are good to about 1e-8 here (truncation ~h^4, rounding
+    # ~1e-16 |x| / h).
+    scale = np.max(np.abs(expected), axis=(0, 2))
+    assert np.all(scale > 0)
+    relative = np.max(np.abs(sensitivity - expected), axis=(0, 2)) / scale
+    assert np.all(relative < 1e-6), relative
+    # Causality: x_k does not depend on inputs applied after step k.
+    for k in range(min(NP, NC)):
+        np.testing.assert_array_equal(sensitivity[k, :, k + 1:], 0.0)
+
+
+# --- Discretisation ------------------------------------------------------------------------
+
+
+@functools.cache
+def _steady_flow_state(spool):
+    """The state after 0.5 s of flow at a constant spool position (RK4 at 1 ms), from rest at
+    theta = 0.05 with the spool already there: the spool sits still inside one linear segment of
+    every opening table, so the flow is smooth over the next horizon."""
+    x0 = _holding_state(0.05)
+    x0[4] = spool
+    return PredictionModel(P, 0.5, 500, DEFAULT_SMOOTHING).step(x0, spool)
+
+
+@functools.cache
+def _reference_rollout(case):
+    """(x0, inputs, the 400-substep rollout) of a named discretisation case."""
+    if case == "transient":
+        # From rest in the deadband, a plan that swings the spool through its deadband corners
+        # into metering and back (non-smooth regime).
+        x0, inputs = _holding_state(0.05), np.array([0.4, 0.5, 0.5, 0.3, 0.3])
+    else:
+        spool = {"steady lowering": 0.6, "steady raising": -0.4}[case]
+        x0, inputs = _steady_flow_state(spool), np.full(NC, spool)
+    return x0, inputs, _model(substeps=400).rollout(x0, inputs, NP)
+
+
+@pytest.mark.parametrize("case", ["steady lowering", "steady raising"])
+def test_rk4_error_shrinks_by_2_to_the_4_per_doubling(case):
+    x0, inputs, reference = _reference_rollout(case)
+    substeps = [4, 8, 16, 32, 64]
+    errors = [np.max(np.abs(_model(substeps=n).rollout(x0, inputs, NP)[:, 0] - reference[:, 0]))
+              for n in substeps]
+    ratios = np.array(errors[:-1]) / np.array(errors[1:])
+    # Fourth order: 16 per halving of the step; the reference's own error (~(64/400)^4 of the
+    # finest) is negligible.
+    assert np.all((ratios > 12.0) & (ratios < 21.0)), (errors, ratios)
+
+
+def test_rk4_error_decreases_with_substeps_in_a_transient():
+    x0, inputs, reference = _reference_rollout("transient")
+    errors = [np.max(np.abs(_model(substeps=n).rollout(x0, inputs, NP)[:, 0] - reference[:, 0]))
+              for n in (4, 8, 16, 32, 64)]
+    assert np.all(np.diff(errors) < 0), errors
+
+
+@pytest.mark.parametrize("case", ["transient", "steady lowering", "steady raising"])
+def test_default_substeps_predict_theta_within_1e_4_rad(case):
+    x0, inputs, reference = _reference_rollout(case)
+    predicted = _model().rollout(x0, inputs, NP)
+    # 1e-4 rad is 0.34 mm at the blade edge (3.4 m from joint 1), a tenth of the tracking
+    # tolerance of the scenarios.
+    assert np.max(np.abs(predicted[:, 0] - reference[:, 0])) < 1e-4
+
+
+# --- Horizon and holding -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("x0, inputs", [(_holding_state(0.05), np.array([0.3, 0.5, -0.2, 0.4,
+                                                                         0.35])),
+                                        (_RAISING, RNG.uniform(-1.0, 1.0, NC))])
+def test_last_input_is_held_after_the_control_horizon(x0, inputs):
+    model = _model()
+    held = np.concatenate([inputs, np.full(NP - NC, inputs[-1])])
+    np.testing.assert_allclose(model.rollout(x0, inputs, NP), model.rollout(x0, held, NP),
+                               rtol=1e-14, atol=1e-14)
+    # And it is not the same as holding any other value (the test can tell).
+    other = held.copy()
+    other[NC:] = inputs[-1] + 0.1
+    assert np.max(np.abs(model.rollout(x0, other, NP)[:, 0]
+                         - model.rollout(x0, inputs, NP)[:, 0])) > 1e-6
+    # The states of a shorter horizon are the first ones of the longer.
+    np.testing.assert_allclose(model.rollout(x0, inputs, 7), model.rollout(x0, inputs, NP)[:7],
+                               rtol=1e-14, atol=1e-14)
+    # One step is f_d applied once.
+    np.testing.assert_allclose(model.rollout(x0, inputs, 1)[0], model.step(x0, inputs[0]),
+                               rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.parametrize("theta, p_a", [(0.05, 5.0e6), (-0.15, 1.0e6), (0.25, 8.0e6)])
+def test_closed_valve_at_holding_pressures_predicts_no_motion(theta, p_a):
+    """With the plant's exact (closed) deadband the oil is locked in and gravity is balanced:
+    nothing moves."""
+    x0 = _holding_state(theta, p_a)
+    states = _model(CLOSED_DEADBAND).rollout(x0, np.zeros(NC), NP)
+    assert np.max(np.abs(states[:, 0] - theta)) < 1e-9
+    assert np.max(np.abs(states[:, 1])) < 1e-8
+    np.testing.assert_allclose(states[:, 2:4], np.tile(x0[2:4], (NP, 1)), rtol=1e-9)
+    np.testing.assert_array_equal(states[:, 4:], 0.0)
+
+
+def test_default_smoothing_deadband_leak_is_bounded():
+    """The default model rounds the deadband's corners, so a centred spool leaks: each path is
+    open by at most its corners' rounding gaps at x_v = 0. The blade then creeps by at most the
+    leak flow over the piston area, mapped through the moment arm, over the horizon."""
+    theta, p_a = 0.05, 5.0e6
+    x0 = _holding_state(theta, p_a)
+    states = _model().rollout(x0, np.zeros(NC), NP)
+    valve, cyl, w = P.valve, P.cylinder, DEFAULT_SMOOTHING.opening_smoothing
+    p_b = x0[3] * MPA
+    kv = valve.flow_coefficient_m3_s_sqrt_pa
+    leak_a = kv * (_opening_error_bound(valve.table_pa, 0.0, w)
+                   * np.sqrt(cyl.supply_pressure_pa - p_a)
+                   + _opening_error_bound(valve.table_at, 0.0, w)
+                   * np.sqrt(p_a - cyl.return_pressure_pa))
+    leak_b = kv * (_opening_error_bound(valve.table_pb, 0.0, w)
+                   * np.sqrt(cyl.supply_pressure_pa - p_b)
+                   + _opening_error_bound(valve.table_bt, 0.0, w)
+                   * np.sqrt(p_b - cyl.return_pressure_pa))
+    piston_speed = max(leak_a / cyl.area_a_m2, leak_b / cyl.area_b_m2) / cyl.count
+    creep_bound = piston_speed / abs(physics.moment_arm(P.arm, theta)) * NP * TS
+    assert np.max(np.abs(states[:, 0] - theta)) < creep_bound
+    assert creep_bound < 2e-4  # 0.7 mm at the edge over the horizon: a small leak
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: at the default substeps (Ts / 6 = 6.7 ms) RK4 is "
+                   "unstable on the end stop: its damping (2e6 N s/m) gives the joint a rate of "
+                   "count J^2 c / J_b = 690 1/s, beyond RK4's 2.79 / h = 418 1/s, so a rollout "
+                   "that reaches either stroke end diverges (1e120) or turns NaN. 12-16 "
+                   "substeps or a softer model end stop would do.")
+@pytest.mark.parametrize("end", ["full retraction", "full extension"])
+def test_rollout_into_the_end_stop_stays_bounded(end):
+    lo, hi = physics.joint_range(P.arm, P.cylinder)
+    theta0, u, limit = (hi - 0.01, -1.0, hi) if end == "full retraction" else (lo + 0.01, 1.0,
+                                                                                lo)
+    x0 = _holding_state(theta0)
+    accurate = _model(substeps=100).rollout(x0, np.full(NC, u), NP)
+    # The accurate rollout runs into the stop and rests on it within 1e-3 rad.
+    assert abs(accurate[-1, 0] - limit) < 1e-3
+    states = _model().rollout(x0, np.full(NC, u), NP)
+    assert np.all(np.isfinite(states))
+    assert np.max(np.abs(states[:, 0] - accurate[:, 0])) < 1e-3

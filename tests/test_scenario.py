@@ -1,0 +1,153 @@
+"""Scenario YAML: malformed scenarios are refused naming the field, the shipped scenarios load and
+round-trip, and the plant's and the prediction model's parameters are overridden separately."""
+
+import pytest
+
+from dozer_drake.diagram import build_diagram
+from dozer_drake.outputs import resolve_scenario, shipped_scenario_names
+from dozer_drake.parameters import ArmParams, MachineParams
+from dozer_drake.scenario import Scenario, dump_scenario, load_scenario
+
+NMPC_SCENARIOS = ("stationary", "trench", "load")
+
+
+@pytest.mark.parametrize("text, field", [
+    ("duraton_s: 3\n", "duraton_s"),
+    ("name: x\nnmpc:\n  predicton_horizon: 12\n", "predicton_horizon"),
+    ("model:\n  cylinder:\n    bore: 0.1\n", "bore"),
+])
+def test_unknown_key_is_refused_naming_it(text, field):
+    with pytest.raises(Exception, match=field):
+        load_scenario(data=text)
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: pydrake's yaml_load_typed reports a wrong scalar "
+                   "type as \"could not convert string to float: 'abc'\" without the field's "
+                   "name; load_scenario passes it on unchanged.")
+@pytest.mark.parametrize("text, field", [
+    ("duration_s: abc\n", r"duration_s"),
+    ("nmpc:\n  q_weight: lots\n", r"q_weight"),
+])
+def test_wrong_type_is_refused_naming_the_field(text, field):
+    with pytest.raises(Exception, match=field):
+        load_scenario(data=text)
+
+
+def test_wrong_type_is_refused():
+    """Whatever the message, a wrong type never loads."""
+    with pytest.raises(ValueError):
+        load_scenario(data="duration_s: abc\n")
+    with pytest.raises(Exception, match="prediction_horizon"):  # int field given a float
+        load_scenario(data="nmpc:\n  prediction_horizon: 10.5\n")
+
+
+@pytest.mark.parametrize("text, field", [
+    ("duration_s: -2.0\n", r"Scenario\.duration_s"),
+    ("duration_s: 0.0\n", r"Scenario\.duration_s"),
+    ("controller: nmpc\nreference:\n  elevation_m: [3.0]\n", r"Reference\.elevation_m"),
+    ("controller: nmpc\nreference:\n  at: [0.0, 1.0]\n  elevation_m: [0.0, -2.9]\n",
+     r"Reference\.elevation_m"),
+    ("controller: nmpc\nnmpc:\n  solver: cplex\n", r"Nmpc\.solver"),
+    ("controller: nmpc\nnmpc:\n  prediction_horizon: 10\n  control_horizon: 12\n",
+     r"Nmpc\.control_horizon"),
+    ("nmpc:\n  control_horizon: 0\n", r"Nmpc\.control_horizon"),
+    ("reference:\n  domain: distance\n", r"Reference\.domain"),
+])
+def test_out_of_range_values_are_refused_naming_the_field(text, field):
+    with pytest.raises(ValueError, match=field):
+        load_scenario(data=text)
+
+
+def test_reach_is_checked_at_the_body_extremes():
+    """An elevation the level body can reach but the raised one cannot (the blade's lowest
+    reach rises with the body) is refused."""
+    text = ("controller: nmpc\nbody_motion:\n  times_s: [0.0, 1.0]\n  x_m: [0.0, 0.0]\n"
+            "  z_m: [0.0, 0.6]\n  pitch_rad: [0.0, 0.0]\nreference:\n  elevation_m: [-0.55]\n")
+    load_scenario(data=text.replace("0.6]", "0.0]"))  # reachable from the level body
+    with pytest.raises(ValueError, match=r"Reference\.elevation_m"):
+        load_scenario(data=text)
+
+
+@pytest.mark.parametrize("name", NMPC_SCENARIOS)
+def test_shipped_scenarios_load_and_round_trip(name):
+    assert name in shipped_scenario_names()
+    scenario = resolve_scenario(name)
+    assert scenario.name == name
+    assert scenario.controller == "nmpc"
+    text = dump_scenario(scenario)
+    loaded = load_scenario(data=text)
+    assert dump_scenario(loaded) == text
+    for field in ("name", "duration_s", "initial_theta1_rad", "start_on_reference",
+                  "initial_pressure_a_pa", "body_motion", "edge_load", "controller", "reference",
+                  "nmpc", "plant", "model", "log_period_s"):
+        assert getattr(loaded, field) == getattr(scenario, field), field
+    assert loaded.simulator.integration_scheme == scenario.simulator.integration_scheme
+    assert loaded.simulator.accuracy == scenario.simulator.accuracy
+
+
+def test_shipped_scenarios_match_the_paper():
+    """Sec. V: Q = 10, R = 0.0002, W = 50, Ts = 0.04 s (the paper's sampling), the load test's
+    20 kN on the edge, the trench driven at 1 m/s in the space domain."""
+    for name in NMPC_SCENARIOS:
+        nmpc = resolve_scenario(name).nmpc
+        assert (nmpc.q_weight, nmpc.r_weight, nmpc.w_weight, nmpc.q_growth) == (10.0, 2e-4,
+                                                                               50.0, 2.0)
+    assert resolve_scenario("load").edge_load.downward_force_n == 2.0e4
+    assert resolve_scenario("stationary").edge_load.downward_force_n == 0.0
+    trench = resolve_scenario("trench")
+    assert trench.reference.domain == "space" and trench.body_motion.speed_m_s == 1.0
+
+
+def test_start_on_reference_puts_the_edge_on_it():
+    from dozer_drake.kinematics import edge_in_world
+
+    for name in NMPC_SCENARIOS:
+        scenario = resolve_scenario(name)
+        assert scenario.start_on_reference
+        ref = scenario.reference
+        edge = edge_in_world(scenario.plant.arm, [0.0, 0.0, 0.0], scenario.initial_theta1_rad)
+        from dozer_drake.previewer import DesiredElevation
+
+        desired = DesiredElevation(ref.domain, ref.at, ref.elevation_m).at_edge(0.0, edge[0])[0]
+        assert edge[1] == pytest.approx(desired, abs=1e-9), name
+
+
+def _arm_override(mass, section):
+    # ArmParams requires J_b >= m d^2: raise the inertia with the mass (same own-inertia share).
+    inertia = mass * ArmParams().com_distance_m ** 2 + 2000.0
+    return (f"{section}:\n  arm:\n    mass_kg: {mass}\n"
+            f"    inertia_about_joint_kg_m2: {inertia}\n")
+
+
+def test_model_override_leaves_the_plant_at_default():
+    scenario = load_scenario(data="controller: nmpc\n" + _arm_override(3500.0, "model"))
+    assert scenario.model.arm.mass_kg == 3500.0
+    assert scenario.model.arm.inertia_about_joint_kg_m2 == pytest.approx(3500 * 2.85**2 + 2000)
+    assert scenario.plant.arm.mass_kg == ArmParams().mass_kg == 3200.0
+    assert scenario.plant == MachineParams()
+    assert scenario.model.cylinder == scenario.plant.cylinder  # untouched parts stay default
+    assert scenario.model.arm is not scenario.plant.arm
+    # The diagram gives the NMPC the model's copy and the plant its own (the plant must match
+    # the model file, so only the plant copy is checked against it).
+    diagram = build_diagram(scenario)
+    controller = diagram.GetSubsystemByName("controller")
+    assert controller.problem.model.params.arm.mass_kg == 3500.0
+
+
+def test_plant_override_leaves_the_model_at_default():
+    scenario = load_scenario(data=_arm_override(3600.0, "plant"))
+    assert scenario.plant.arm.mass_kg == 3600.0
+    assert scenario.model.arm.mass_kg == 3200.0
+    assert scenario.model == MachineParams()
+
+
+def test_inconsistent_arm_override_is_refused():
+    """Heavier arm with the default inertia violates the parallel-axis theorem."""
+    with pytest.raises(ValueError, match=r"ArmParams\.inertia_about_joint_kg_m2"):
+        load_scenario(data="model:\n  arm:\n    mass_kg: 3500\n")
+
+
+def test_default_scenarios_share_no_parameter_objects():
+    a, b = Scenario(), Scenario()
+    a.plant.arm.mass_kg = 3300.0
+    assert b.plant.arm.mass_kg == 3200.0 and a.model.arm.mass_kg == 3200.0

@@ -1,0 +1,70 @@
+"""The shipped NMPC scenarios end to end: the full 10 s closed loop (plant, previewer, NMPC),
+judged by where the MultibodyPlant puts the blade edge against the scenario's own desired
+elevation, recomputed here from scenario.reference (not from anything the controller logs)."""
+
+import numpy as np
+import pytest
+
+from dozer_drake.outputs import resolve_scenario
+from dozer_drake.previewer import DesiredElevation
+from dozer_drake.simulation import simulate
+
+pytestmark = pytest.mark.slow
+
+
+def _run(name):
+    scenario = resolve_scenario(name)
+    result = simulate(scenario)
+    logs = result.logs
+    t = logs["time"]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(scenario.duration_s)
+    ref = scenario.reference
+    desired = DesiredElevation(ref.domain, ref.at, ref.elevation_m)
+    edge_x, edge_z = logs["edge_position"][:, 0], logs["edge_position"][:, 1]
+    # Time domain: the desired elevation at time t; space domain: at the edge's logged world x.
+    abscissa = t if ref.domain == "time" else edge_x
+    error = edge_z - desired(abscissa)
+    commands = logs["command"][:, 0]
+    assert np.all(np.isfinite(commands)) and np.all(np.abs(commands) <= 1.0)
+    records = result.solve_log.records
+    # One solve per sample: at 0, Ts, ..., up to (not including) the end time.
+    assert len(records) == round(scenario.duration_s / scenario.nmpc.sample_time_s)
+    print(f"\n{name}: max |e| = {1e3 * np.max(np.abs(error)):.2f} mm, rms "
+          f"{1e3 * np.sqrt(np.mean(error**2)):.2f} mm, failures {result.solve_log.failures}, "
+          f"wall {result.wall_time_s:.1f} s")
+    return scenario, result, error
+
+
+def test_stationary_tracks_within_4_mm():
+    """Paper scenario 1: the body still, the blade down 15 cm and back along a smooth time
+    profile."""
+    scenario, result, error = _run("stationary")
+    assert np.max(np.abs(error)) <= 4e-3
+    assert result.solve_log.failures == 0
+    # The edge did follow the dip (the error bound is not met by standing still).
+    assert np.min(result.logs["edge_position"][:, 1]) < -0.11
+
+
+def test_trench_tracks_within_7_mm():
+    """Paper scenario 2: driving at 1 m/s into its own 0.2 m trench (space-domain reference), the
+    body descending and pitching as its tracks enter it."""
+    scenario, result, error = _run("trench")
+    assert np.max(np.abs(error)) <= 7e-3
+    assert result.solve_log.failures == 0
+    logs = result.logs
+    assert logs["edge_position"][-1, 0] > 9.0  # the edge passed the whole trench (x 4-6 m)
+    assert np.min(logs["edge_position"][:, 1]) < -0.19
+    assert np.min(logs["body_pose"][:, 1]) < -0.19  # and the body went down into it
+
+
+@pytest.mark.xfail(strict=True, reason="The shipped load scenario does not reproduce the paper's "
+                   "defect (Fig. 8): measured max |e| = 2.27 mm, not > 10 mm. With the valve "
+                   "closed the 20 kN (67 kN m at joint 1) only deflects the oil spring by "
+                   "tau / k = 2.6e-4 rad (0.9 mm at the edge), and the 25 Hz re-planning from the "
+                   "measured state corrects the model's velocity error.")
+def test_load_shows_the_papers_defect():
+    """Paper's load test: a 20 kN downward edge force the NMPC's model does not know
+    (tau_ext = 0) leaves a tracking error beyond 10 mm."""
+    scenario, result, error = _run("load")
+    assert scenario.edge_load.downward_force_n == 2.0e4
+    assert np.max(np.abs(error)) > 10e-3
