@@ -60,7 +60,14 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_run(subparsers)
     _add_bench(subparsers)
+    _add_compare(subparsers)
     return parser
+
+
+def _add_compare(subparsers) -> None:
+    from dozer_drake import compare
+
+    compare.add_subcommand(subparsers)
 
 
 def _add_bench(subparsers) -> None:

@@ -56,7 +56,8 @@ LOGGED_OUTPUTS = {
 CONTROLLER_LOGGED_OUTPUTS = {
     "test_law": {"joint_reference": ("joint_reference", "y0")},
     "nmpc": {"reference_now": ("previewer", "reference_now"),
-             "preview": ("previewer", "preview")},
+             "preview": ("previewer", "preview"),
+             "horizon_end_pose": ("previewer", "horizon_end_pose")},
 }
 OBSERVER_LOGGED_OUTPUTS = {"tau_ext_estimate": ("load_observer", "tau_ext")}
 

@@ -35,6 +35,10 @@ METRIC_NOTES = {
     "solver_failures": "solves whose result was not used (solver failure, non-finite "
                        "solution or exception): the shifted previous plan was applied",
     "realtime_factor": "simulated s per wall s (> 1: faster than real time)",
+    "world_error_max_last_2s_m": "max |world error| over the run's last 2 s (steady state in "
+                                 "the shipped scenarios); m",
+    "preview_error": "previewer's predicted body pose for t + Np Ts minus the plant's body pose "
+                     "then (z in m, pitch in rad)",
     "reference_mismatch_max_m": "max |desired recomputed here - desired logged by the "
                                 "previewer| (NMPC only): 0 in the time domain, small in the "
                                 "space domain, where the previewer locates the edge with its "
@@ -124,6 +128,21 @@ def solve_metrics(result: SimulationResult) -> dict:
     }
 
 
+def preview_pose_errors(result: SimulationResult) -> dict:
+    """How well the previewer predicted the body's pose one horizon ahead: the logged
+    prediction for t + Np Ts against the plant's body pose at that time (NMPC runs only)."""
+    logs, scenario = result.logs, result.scenario
+    if "horizon_end_pose" not in logs:
+        return {"preview_z_error_max_m": None, "preview_pitch_error_max_rad": None}
+    t = logs["time"]
+    ahead = t + scenario.nmpc.prediction_horizon * scenario.nmpc.sample_time_s
+    inside = ahead <= t[-1]
+    actual = np.array([np.interp(ahead[inside], t, logs["body_pose"][:, i]) for i in range(3)]).T
+    error = logs["horizon_end_pose"][inside] - actual
+    return {"preview_z_error_max_m": _max_abs(error[:, 1]),
+            "preview_pitch_error_max_rad": _max_abs(error[:, 2])}
+
+
 def compute_metrics(result: SimulationResult) -> dict:
     """Every metric of the run, JSON-ready (see METRIC_NOTES for definitions)."""
     scenario, logs = result.scenario, result.logs
@@ -144,6 +163,8 @@ def compute_metrics(result: SimulationResult) -> dict:
         "world_error_rms_m": _rms(e_world),
         "world_error_max_after_1s_m": _max_abs(e_world[settled]),
         "world_error_max_time_s": float(t[i_max]),
+        "world_error_max_last_2s_m": _max_abs(e_world[t >= t[-1] - 2.0]),
+        **preview_pose_errors(result),
         "joint_error_max_rad": _max_abs(e_joint),
         "joint_error_rms_rad": _rms(e_joint),
         **solve_metrics(result),

@@ -59,6 +59,8 @@ class ReferencePreviewer(LeafSystem):
       preview: theta1_ref at t0 + k Ts, k = 1..Np (rad).
       reference_now: [theta1_ref at t0 for the measured body pose (rad), desired edge
         elevation at t0 (m)], for logging and plots.
+      horizon_end_pose: the body pose [x, z, pitch] predicted for t0 + Np Ts, to measure the
+        preview's body-motion prediction against what happened.
     """
 
     def __init__(self, arm: ArmParams, desired: DesiredElevation, sample_time_s: float,
@@ -72,6 +74,7 @@ class ReferencePreviewer(LeafSystem):
         self.DeclareVectorInputPort("joint_state", 2)
         self.DeclareVectorOutputPort("preview", horizon, self._calc_preview)
         self.DeclareVectorOutputPort("reference_now", 2, self._calc_now)
+        self.DeclareVectorOutputPort("horizon_end_pose", 3, self._calc_horizon_end)
 
     def predicted_poses(self, context, pose, velocity, offsets) -> np.ndarray:
         """Body poses at t0 + offsets: eq. (17), constant rates (the paper's previewer)."""
@@ -99,6 +102,10 @@ class ReferencePreviewer(LeafSystem):
         poses = self.predicted_poses(context, pose, velocity, self._offsets)
         output.SetFromVector(self.joint_references(context.get_time(), pose, velocity, theta1,
                                                    self._offsets, poses))
+
+    def _calc_horizon_end(self, context, output: BasicVector):
+        pose, velocity, _ = self._inputs(context)
+        output.SetFromVector(self.predicted_poses(context, pose, velocity, self._offsets[-1:])[0])
 
     def _calc_now(self, context, output: BasicVector):
         pose, velocity, theta1 = self._inputs(context)

@@ -88,8 +88,9 @@ def test_cost_is_eq_15(name, x0, reference, inputs):
     problem = NmpcController(P, settings, JOINT_RANGE).problem
     problem.set_problem(x0, reference, np.zeros(NC))
     expected = _eq_15_by_hand(settings, x0, reference, inputs)
-    assert problem.cost(inputs) == pytest.approx(expected, rel=1e-12)
-    assert problem.cost_and_gradient(inputs)[0] == pytest.approx(expected, rel=1e-12)
+    # The controller's model may be the compiled backend: same operations, rounding apart.
+    assert problem.cost(inputs) == pytest.approx(expected, rel=1e-10)
+    assert problem.cost_and_gradient(inputs)[0] == pytest.approx(expected, rel=1e-10)
 
 
 @pytest.mark.parametrize("name, x0, reference, inputs", PROBLEMS, ids=[p[0] for p in PROBLEMS])
@@ -117,9 +118,8 @@ def test_cost_gradient_equals_finite_differences(controller, name, x0, reference
 def test_closed_loop_on_the_prediction_model_converges(controller):
     """The prediction model as the plant (no mismatch), a constant reference 0.02 rad above the
     start: the error must fall below 1e-4 rad (0.34 mm at the edge) within 1 s and stay there
-    for the next second. The model's
-    deadband has a small slope (rounded corners), so no deadband limit cycle or offset is
-    expected beyond the solver's tolerance."""
+    for the next second. The model's deadband has a small slope (rounded corners), so no
+    deadband limit cycle or offset is expected beyond the solver's tolerance."""
     plant = _independent_model()
     theta0 = 0.05
     x = _to_model(_holding_state_pa(theta0))
@@ -156,18 +156,20 @@ def test_plan_respects_the_input_bounds(controller, offset, saturated):
     assert record.success
     assert np.all(np.abs(plan) <= 1.0)
     assert plan[0] == pytest.approx(saturated, abs=1e-6)
-    # The plan is what the problem would rate best among its neighbours inside the box.
+    # KKT at the bound: the cost still falls outwards, so the bound (not the cost) stops u_0.
     problem = controller.problem
     problem.set_problem(_to_model(state), np.full(NP, theta0 + offset), plan)
     _, gradient = problem.cost_and_gradient(plan)
     assert gradient[0] * saturated < 0  # pushing further would lower the cost: the bound binds
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: the RK4 prediction (4 substeps of 10 ms) diverges "
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollouts
+@pytest.mark.xfail(strict=True, reason="BUG: the RK4 prediction (6 substeps of 6.7 ms) diverges "
                    "once the piston reaches its end stop (stop damping 2e6 N s/m gives the joint "
-                   "a ~690 1/s rate, beyond RK4's 279 1/s), so near the stroke end the cost is "
-                   "inf/NaN and SNOPT stops with kSolverSpecificError: fallback instead of a plan "
-                   "that approaches the limit. See test_prediction.py.")
+                   "a ~690 1/s rate, beyond RK4's 418 1/s), so near the stroke end the cost is "
+                   "inf/NaN and SNOPT fails (kSolverSpecificError or kIterationLimit after 1-3 s): "
+                   "fallback instead of a plan that approaches the limit. See "
+                   "test_prediction.py.")
 def test_joint_range_constraint_near_the_stroke_end(controller):
     """From 0.01 rad below full retraction with a reference beyond it, the plan must raise the
     blade towards the limit without predicting it past the limit."""

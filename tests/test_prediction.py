@@ -25,10 +25,10 @@ DEFAULT_SMOOTHING = ModelSmoothing(SETTINGS.friction_smoothing_m_s, SETTINGS.ope
 # than 1e-15 relative (see _rounding_gap).
 PLANT_FORMS = ModelSmoothing(friction_velocity_m_s=P.cylinder.friction_regularization_m_s,
                              opening_smoothing=1e-9, limit_valve_smoothing_pa=1e-6)
-# The plant's exactly closed deadband with the controller's friction band: RK4 at Ts / 4 is
-# unstable at rest with the plant's 1 mm/s band (the friction's slope f_s / w gives the joint a
-# damping rate count J^2 f_s / (w J_b) = 756 1/s, beyond RK4's 2.79 / h = 279 1/s), so a
-# multi-step rollout takes the 5 mm/s band (151 1/s).
+# The plant's exactly closed deadband with the controller's friction band: RK4 at the default
+# h = Ts / 6 is unstable at rest with the plant's 1 mm/s band (the friction's slope f_s / w gives
+# the joint a damping rate count J^2 f_s / (w J_b) = 756 1/s, beyond RK4's 2.79 / h = 418 1/s),
+# so a multi-step rollout takes the controller's 5 mm/s band (151 1/s).
 CLOSED_DEADBAND = ModelSmoothing(friction_velocity_m_s=SETTINGS.friction_smoothing_m_s,
                                  opening_smoothing=1e-9, limit_valve_smoothing_pa=1e-6)
 MPA = 1e6
@@ -351,6 +351,7 @@ def test_default_smoothing_deadband_leak_is_bounded():
     assert creep_bound < 2e-4  # 0.7 mm at the edge over the horizon: a small leak
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollout
 @pytest.mark.xfail(strict=True, reason="BUG: at the default substeps (Ts / 6 = 6.7 ms) RK4 is "
                    "unstable on the end stop: its damping (2e6 N s/m) gives the joint a rate of "
                    "count J^2 c / J_b = 690 1/s, beyond RK4's 2.79 / h = 418 1/s, so a rollout "
