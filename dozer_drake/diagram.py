@@ -31,6 +31,7 @@ from dozer_drake.plant import (
 from dozer_drake.previewer import DesiredElevation, ReferencePreviewer
 from dozer_drake.kinematics import edge_in_world
 from dozer_drake.scenario import EdgeLoad, Scenario, TestLaw
+from dozer_drake.soil import SoilCuttingLoad
 from dozer_drake.terrain import (
     GroundGrid,
     TerrainBodyMotion,
@@ -65,6 +66,9 @@ OBSERVER_LOGGED_OUTPUTS = {"tau_ext_estimate": ("load_observer", "tau_ext")}
 def logged_outputs(scenario: Scenario) -> dict[str, tuple[str, str]]:
     """Every signal the diagram of this scenario logs."""
     logged = LOGGED_OUTPUTS | CONTROLLER_LOGGED_OUTPUTS[scenario.controller]
+    if scenario.soil.enabled:
+        logged |= {"edge_force": ("edge_load", "edge_force"),
+                   "cut_depth": ("edge_load", "cut_depth")}
     if scenario.controller == "nmpc" and scenario.estimator.enabled:
         logged |= OBSERVER_LOGGED_OUTPUTS
     return logged
@@ -132,8 +136,6 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     valve = add(SpoolValve(params.valve), "valve")
     hydraulics = add(CylinderHydraulics(params), "hydraulics")
     edge_sensor = add(BladeEdgeSensor(plant), "edge_sensor")
-    edge_load = add(TrajectorySource(edge_load_trajectory(scenario.edge_load,
-                                                          scenario.duration_s)), "edge_load")
     edge_force = add(EdgeForceToGeneralized(plant), "edge_force_to_generalized")
     joint_state = add(MatrixGain(_selector([arm_q, nq + arm_v], nx)), "joint_state")
     body_pose = add(MatrixGain(_selector(body_q, nx)), "body_pose")
@@ -153,7 +155,18 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     builder.Connect(joint_state.get_output_port(), hydraulics.GetInputPort("joint_state"))
     builder.Connect(hydraulics.GetOutputPort("joint_torque"),
                     torque_to_generalized.get_input_port())
-    builder.Connect(edge_load.get_output_port(), edge_force.GetInputPort("edge_force"))
+    if scenario.soil.enabled:
+        edge_load = add(SoilCuttingLoad(scenario.soil), "edge_load")
+        builder.Connect(edge_sensor.GetOutputPort("edge_position"),
+                        edge_load.GetInputPort("edge_position"))
+        builder.Connect(body_motion.GetOutputPort("velocity"),
+                        edge_load.GetInputPort("body_velocity"))
+        builder.Connect(edge_load.GetOutputPort("edge_force"),
+                        edge_force.GetInputPort("edge_force"))
+    else:
+        edge_load = add(TrajectorySource(edge_load_trajectory(scenario.edge_load,
+                                                              scenario.duration_s)), "edge_load")
+        builder.Connect(edge_load.get_output_port(), edge_force.GetInputPort("edge_force"))
     builder.Connect(torque_to_generalized.get_output_port(), applied.get_input_port(0))
     builder.Connect(edge_force.GetOutputPort("generalized_force"), applied.get_input_port(1))
     for source, sink in (("pose", "desired_pose"), ("velocity", "desired_velocity"),
@@ -224,8 +237,8 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, joint_st
         builder.Connect(body_motion.GetOutputPort("pose"), pitch.get_input_port())
         builder.Connect(pitch.get_output_port(), controller.GetInputPort("body_pitch"))
     if scenario.estimator.enabled:
-        observer = builder.AddSystem(LoadObserver(scenario.model, scenario.estimator.bandwidth_rad_s,
-                                                  settings.friction_smoothing_m_s))
+        observer = builder.AddSystem(LoadObserver(scenario.model,
+                                                  scenario.estimator.bandwidth_rad_s))
         observer.set_name("load_observer")
         builder.Connect(joint_state.get_output_port(), observer.GetInputPort("joint_state"))
         builder.Connect(hydraulics.GetOutputPort("pressures"), observer.GetInputPort("pressures"))

@@ -11,10 +11,12 @@ from dozer_drake.parameters import MachineParams
 class LoadObserver(LeafSystem):
     """Momentum-based disturbance observer of the external torque tau_ext on joint 1.
 
-    The arm's angular momentum about joint 1 is h = J_b (theta1_dot + pitch_dot), and
-    dh/dt = tau_hyd + tau_gravity + tau_body - tau_ext (physics.body_motion_torque), where the
+    With h = J_b theta1_dot, dh/dt = tau_hyd + tau_gravity + tau_body - tau_ext, where
+    tau_body (physics.body_motion_torque) carries the body's pitch acceleration and the pivot's
+    acceleration, and the
     hydraulic torque comes from the measured chamber pressures, the joint angle and rate (the
-    same physics functions as the plant, with the model's parameters and friction smoothing).
+    same physics functions as the plant, with the model's parameters; friction_smoothing_m_s
+    None keeps their own stick band, since the observer runs in continuous time).
     The observer integrates its own momentum h_hat with dh_hat/dt = tau_known - tau_ext_hat and
     tau_ext_hat = K (h_hat - h): the estimate follows the true torque through a first-order lag
     of bandwidth K, with no differentiation of measurements. Because the body's motion (pitch,
@@ -33,11 +35,11 @@ class LoadObserver(LeafSystem):
     """
 
     def __init__(self, params: MachineParams, bandwidth_rad_s: float,
-                 friction_smoothing_m_s: float):
+                 friction_smoothing_m_s: float | None = None):
         super().__init__()
         self._arm, self._cyl = params.arm, params.cylinder
         self._gain = float(bandwidth_rad_s)
-        self._friction_smoothing = float(friction_smoothing_m_s)
+        self._friction_smoothing = friction_smoothing_m_s
         for name, size in (("joint_state", 2), ("pressures", 2), ("body_pose", 3),
                            ("body_velocity", 3), ("body_acceleration", 3)):
             self.DeclareVectorInputPort(name, size)
@@ -47,8 +49,7 @@ class LoadObserver(LeafSystem):
 
     def measured_momentum(self, context) -> float:
         theta_dot = self.GetInputPort("joint_state").Eval(context)[1]
-        pitch_dot = self.GetInputPort("body_velocity").Eval(context)[2]
-        return self._arm.inertia_about_joint_kg_m2 * (theta_dot + pitch_dot)
+        return self._arm.inertia_about_joint_kg_m2 * theta_dot
 
     def initialize(self, context) -> None:
         """Starts the estimate at zero: h_hat = the measured momentum."""

@@ -14,6 +14,7 @@ from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from pydrake.systems.analysis import SimulatorConfig
 
 from dozer_drake.parameters import MachineParams, _require
+from dozer_drake.soil import SoilParams
 
 
 def _check_knots(owner: str, times: list[float], **series: list[float]) -> None:
@@ -269,6 +270,9 @@ class Scenario:
     blade still."""
     body_motion: BodyMotion = field(default_factory=BodyMotion)
     edge_load: EdgeLoad = field(default_factory=EdgeLoad)
+    soil: SoilParams = field(default_factory=SoilParams)
+    """Depth-dependent cutting force on the edge (dozer_drake.soil); when enabled it replaces
+    edge_load."""
     controller: str = "test_law"
     """"nmpc" (the paper's NMPC with its previewer) or "test_law" (the PD test law)."""
     test_law: TestLaw = field(default_factory=TestLaw)

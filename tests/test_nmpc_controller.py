@@ -164,7 +164,8 @@ def test_plan_respects_the_input_bounds(controller, offset, saturated):
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollouts
-@pytest.mark.xfail(strict=True, reason="BUG: the RK4 prediction (6 substeps of 6.7 ms) diverges "
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="BUG: the RK4 prediction (6 substeps of 6.7 ms) diverges "
                    "once the piston reaches its end stop (stop damping 2e6 N s/m gives the joint "
                    "a ~690 1/s rate, beyond RK4's 418 1/s), so near the stroke end the cost is "
                    "inf/NaN and SNOPT fails (kSolverSpecificError or kIterationLimit after 1-3 s): "

@@ -352,7 +352,8 @@ def test_default_smoothing_deadband_leak_is_bounded():
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollout
-@pytest.mark.xfail(strict=True, reason="BUG: at the default substeps (Ts / 6 = 6.7 ms) RK4 is "
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="BUG: at the default substeps (Ts / 6 = 6.7 ms) RK4 is "
                    "unstable on the end stop: its damping (2e6 N s/m) gives the joint a rate of "
                    "count J^2 c / J_b = 690 1/s, beyond RK4's 2.79 / h = 418 1/s, so a rollout "
                    "that reaches either stroke end diverges (1e120) or turns NaN. 12-16 "

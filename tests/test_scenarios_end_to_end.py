@@ -57,7 +57,8 @@ def test_trench_tracks_within_7_mm():
     assert np.min(logs["body_pose"][:, 1]) < -0.19  # and the body went down into it
 
 
-@pytest.mark.xfail(strict=True, reason="The shipped load scenario does not reproduce the paper's "
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="The shipped load scenario does not reproduce the paper's "
                    "defect (Fig. 8): measured max |e| = 2.27 mm, not > 10 mm. With the valve "
                    "closed the 20 kN (67 kN m at joint 1) only deflects the oil spring by "
                    "tau / k = 2.6e-4 rad (0.9 mm at the edge), and the 25 Hz re-planning from the "

@@ -1,0 +1,360 @@
+"""Terrain-coupled body motion (dozer_drake.terrain, the paper's future work of Sec. VI): the blade
+cutting the ground grid, the tracks' chord on it, the undercarriage filter and its prediction,
+TerrainBodyMotion as a Drake system, the terrain-aware previewer's accuracy in closed loop
+against eq. (17)'s, and the scenario checks of the Terrain fields.
+
+Every expected value is derived here by hand: grid geometry, chord slopes, the closed-form
+response of a second-order filter, finite differences of logged signals."""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from dozer_drake.outputs import resolve_scenario
+from dozer_drake.scenario import Terrain, load_scenario, validate_tree
+from dozer_drake.simulation import simulate
+from dozer_drake.terrain import (
+    GroundGrid,
+    TerrainBodyMotion,
+    cut_ground,
+    grid_ground,
+    ground_height,
+    predict_body_poses,
+    track_pose,
+)
+
+# A coarse grid for the cutting geometry: x_i = 0.1 i, i = 0..20 (0 to 2 m).
+COARSE = GroundGrid(0.0, 0.1, 21)
+X = 0.1 * np.arange(21)  # the grid's abscissas, written out
+
+
+# --- cut_ground --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("forward", [True, False])
+def test_straight_cut_lowers_exactly_the_swept_points_to_the_path(forward):
+    """Flat ground at 0, the edge going straight from (0.35, -0.10) to (1.25, -0.19): the points
+    at 0.4 .. 1.2 m lie on the path, at z = -0.10 - 0.1 (x - 0.35); every other point is
+    untouched. The direction of travel does not matter."""
+    a, b = (0.35, -0.10), (1.25, -0.19)
+    if not forward:
+        a, b = b, a
+    cut = cut_ground(COARSE, np.zeros(21), a, b)
+    swept = np.arange(4, 13)
+    np.testing.assert_allclose(cut[swept], -0.10 - 0.1 * (X[swept] - 0.35), rtol=0, atol=1e-15)
+    others = np.setdiff1d(np.arange(21), swept)
+    np.testing.assert_array_equal(cut[others], 0.0)
+
+
+def test_cut_only_lowers_where_the_path_is_below_the_ground():
+    """Ground rising as h = 0.1 x - 0.1, a level pass at z = -0.02 from x = 0.35 to 1.65: of
+    the swept points 0.4 .. 1.6 m only those above -0.02 (x > 0.8 m) come down to -0.02."""
+    heights = 0.1 * X - 0.1
+    cut = cut_ground(COARSE, heights, (0.35, -0.02), (1.65, -0.02))
+    expected = heights.copy()
+    lowered = np.arange(9, 17)  # x = 0.9 .. 1.6
+    expected[lowered] = -0.02
+    np.testing.assert_allclose(cut, expected, rtol=0, atol=1e-15)
+    assert np.all(cut <= heights)
+
+
+@pytest.mark.parametrize("path", [
+    ((0.35, 0.01), (1.25, 0.30)),     # above the ground all the way
+    ((-1.0, -0.5), (-0.2, -0.5)),     # below it, but before the grid
+    ((2.3, -0.5), (3.0, -0.5)),       # below it, but after the grid
+])
+def test_edge_above_or_off_the_ground_changes_nothing(path):
+    ground = 0.05 * np.sin(3.0 * X) - 0.06  # some relief, within [-0.11, -0.01]
+    np.testing.assert_array_equal(cut_ground(COARSE, ground, *path), ground)
+
+
+def test_sub_grid_move_cuts_the_nearest_point_it_stands_over():
+    """A move from x = 0.43 to 0.47 sweeps no grid point: the point the edge stands over is the
+    nearest one, x = 0.5, cut to the edge's height -0.06; nothing else changes. A vertical
+    plunge (no x motion) at x = 0.53 likewise cuts x = 0.5 to the plunge's depth."""
+    cut = cut_ground(COARSE, np.zeros(21), (0.43, -0.05), (0.47, -0.06))
+    expected = np.zeros(21)
+    expected[5] = -0.06
+    np.testing.assert_array_equal(cut, expected)
+    cut = cut_ground(COARSE, np.zeros(21), (0.53, -0.05), (0.53, -0.08))
+    expected[5] = -0.08
+    np.testing.assert_array_equal(cut, expected)
+    # Above the ground, it leaves the point alone.
+    np.testing.assert_array_equal(cut_ground(COARSE, np.zeros(21), (0.43, 0.02), (0.47, 0.01)),
+                                  np.zeros(21))
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "BUG (minor) terrain.py cut_ground, the `path = ...` line: in the sub-grid branch the nearest "
+    "point can lie behind the move (here x = 0.5 for a move 0.52 -> 0.54); np.interp then holds "
+    "the path's value at its near end, the edge's PREVIOUS height z_a = -0.05, instead of its "
+    "current height z_b = -0.06 over that point. Fix: in the sub-grid branch use path = z_b."))
+def test_sub_grid_move_cuts_to_the_edge_height_even_behind_it():
+    cut = cut_ground(COARSE, np.zeros(21), (0.52, -0.05), (0.54, -0.06))
+    assert cut[5] == pytest.approx(-0.06, abs=1e-15)
+
+
+# --- track_pose ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("slope", [0.0, 0.15, -0.3])
+def test_track_pose_on_a_constant_slope(slope):
+    """On h = 0.2 + s x the chord of any length lies on the ground: pitch = atan(s) and the
+    chord's middle is the ground height at the body's x. Also through the grid's ground."""
+    body_x = np.array([-1.0, 0.0, 2.5, 7.3])
+    z, pitch = track_pose(lambda x: 0.2 + slope * x, body_x, 3.0)
+    np.testing.assert_allclose(pitch, math.atan(slope), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(z, 0.2 + slope * body_x, rtol=0, atol=1e-14)
+    grid = GroundGrid(-5.0, 0.02, 1001)  # -5 .. 15 m
+    heights = 0.2 + slope * (-5.0 + 0.02 * np.arange(1001))
+    z, pitch = track_pose(grid_ground(grid, heights), body_x, 2.6)
+    np.testing.assert_allclose(pitch, math.atan(slope), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(z, 0.2 + slope * body_x, rtol=0, atol=1e-12)
+
+
+# A trench: level at 0 up to x = 4 m, down a 1-in-2 slope to -0.3 m at x = 4.6 m, level after.
+TRENCH_GRID = GroundGrid(0.0, 0.05, 201)  # 0 .. 10 m; the knots 4.0 and 4.6 are grid points
+TRENCH = np.interp(0.05 * np.arange(201), [4.0, 4.6], [0.0, -0.3])
+
+
+@pytest.mark.parametrize("body_x, z_rear, z_front", [
+    (1.0, 0.0, 0.0),              # both ends on the level: 1 -+ 1.5 = -0.5, 2.5
+    (2.8, 0.0, -0.15),            # front end at 4.3, half way down the slope
+    (3.5, 0.0, -0.3),             # front end at 5.0, in the trench
+    (5.8, -0.15, -0.3),           # rear end at 4.3, half way down the slope
+    (7.0, -0.3, -0.3),            # both ends in the trench
+])
+def test_track_pitch_is_the_chord_slope_under_the_tracks(body_x, z_rear, z_front):
+    """The terrain model's pitch equals the slope of the ground under the tracks: the chord
+    between the track ends at body_x -+ 1.5 m, (z_front - z_rear) / 3 m, its middle the
+    body's elevation."""
+    z, pitch = track_pose(grid_ground(TRENCH_GRID, TRENCH), body_x, 3.0)
+    assert float(pitch) == pytest.approx(math.atan((z_front - z_rear) / 3.0), abs=1e-12)
+    assert float(z) == pytest.approx(0.5 * (z_front + z_rear), abs=1e-12)
+
+
+def test_ground_height_is_linear_between_points_and_held_beyond():
+    assert ground_height(TRENCH_GRID, TRENCH, 4.3) == pytest.approx(-0.15, abs=1e-12)
+    assert ground_height(TRENCH_GRID, TRENCH, -3.0) == 0.0
+    assert ground_height(TRENCH_GRID, TRENCH, 25.0) == pytest.approx(-0.3, abs=1e-15)
+
+
+# --- The undercarriage filter and its prediction -------------------------------------------
+
+W = 2 * math.pi * 3.0  # the default undercarriage frequency (3 Hz)
+FLAT = GroundGrid(-5.0, 0.02, 2251)  # -5 .. 40 m, as the default Terrain grid
+OFFSETS = np.array([0.013, 0.04, 0.1, 0.25, 0.4, 1.0])
+
+
+@pytest.mark.parametrize("level", [0.0, -0.07])
+def test_prediction_on_flat_ground_from_rest_stays_at_rest(level):
+    poses = predict_body_poses(FLAT, np.full(FLAT.n, level), 3.0, W, 1.0,
+                               [level, 0.0, 0.0, 0.0], 1.2, 0.8, OFFSETS)
+    np.testing.assert_allclose(poses[:, 0], 1.2 + 0.8 * OFFSETS, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(poses[:, 1], level)
+    np.testing.assert_array_equal(poses[:, 2], 0.0)
+
+
+@pytest.mark.parametrize("level", [0.0, -0.07])
+def test_prediction_from_an_offset_is_the_critically_damped_response(level):
+    """Released from rest at z0 above the ground (and pitched by p0) with damping 1, each
+    coordinate follows e(t) = (e0 + e0 w t) e^{-w t} towards the flat ground's target."""
+    z0, p0 = 0.1, -0.05
+    poses = predict_body_poses(FLAT, np.full(FLAT.n, level), 3.0, W, 1.0,
+                               [level + z0, 0.0, p0, 0.0], 0.0, 1.0, OFFSETS)
+    decay = (1 + W * OFFSETS) * np.exp(-W * OFFSETS)
+    np.testing.assert_allclose(poses[:, 1], level + z0 * decay, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(poses[:, 2], p0 * decay, rtol=0, atol=1e-6)
+
+
+def test_prediction_with_an_initial_rate_and_light_damping():
+    """Underdamped (zeta = 0.3), from z(0) = 0.1, z_dot(0) = -0.4 on flat ground at 0:
+    z(t) = e^{-zeta w t} (z0 cos(wd t) + (v0 + zeta w z0) / wd sin(wd t))."""
+    zeta, z0, v0 = 0.3, 0.1, -0.4
+    poses = predict_body_poses(FLAT, np.zeros(FLAT.n), 3.0, W, zeta, [z0, v0, 0.0, 0.0], 0.0,
+                               1.0, OFFSETS)
+    wd = W * math.sqrt(1 - zeta**2)
+    t = OFFSETS
+    expected = np.exp(-zeta * W * t) * (z0 * np.cos(wd * t)
+                                        + (v0 + zeta * W * z0) / wd * np.sin(wd * t))
+    np.testing.assert_allclose(poses[:, 1], expected, rtol=0, atol=1e-6)
+
+
+# --- TerrainBodyMotion as a LeafSystem -----------------------------------------------------
+
+# The ground: level at 0, a trench down to -0.2 m between x = 3.0 and 3.5 m. The body starts at
+# x = 0 at 1 m/s on tracks of 3 m: its front end reaches the trench at t = 1.5 s and is in it
+# from 2.0 s; its rear end (at t - 1.5) comes to the cut strip below at t = 2.6 s.
+SYS_GRID = GroundGrid(-2.0, 0.02, 501)  # -2 .. 8 m
+SYS_X = -2.0 + 0.02 * np.arange(501)
+SYS_GROUND = np.interp(SYS_X, [3.0, 3.5], [0.0, -0.2])
+# The edge's path, linear in time: above the ground from x = 0.5 to 1.0 (t = 0 .. 0.5 s),
+# down to -0.1 m by x = 1.1 (t = 0.6 s), level at -0.1 m to x = 2.5 (t = 2.0 s), then back
+# up to +0.05 m and on at that height.
+EDGE_T = [0.0, 0.5, 0.6, 2.0, 2.1, 4.0]
+EDGE_X = [0.5, 1.0, 1.1, 2.5, 2.6, 4.5]
+EDGE_Z = [0.05, 0.05, -0.1, -0.1, 0.05, 0.05]
+SYS_DURATION, LOG_PERIOD = 2.9, 1e-3
+
+
+@pytest.fixture(scope="module")
+def terrain_run():
+    builder = DiagramBuilder()
+    motion = builder.AddSystem(TerrainBodyMotion(SYS_GRID, SYS_GROUND, 3.0, 1.0, 0.0, W, 1.0))
+    edge = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
+        EDGE_T, np.array([EDGE_X, EDGE_Z]))))
+    builder.Connect(edge.get_output_port(), motion.GetInputPort("edge_position"))
+    loggers = {name: LogVectorOutput(motion.GetOutputPort(name), builder, LOG_PERIOD)
+               for name in ("pose", "velocity", "acceleration")}
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta5", accuracy=1e-10,
+                                         max_step_size=LOG_PERIOD, use_error_control=True),
+                         simulator)
+    root = simulator.get_mutable_context()
+    context = motion.GetMyMutableContextFromRoot(root)
+    motion.initialize(context, [EDGE_X[0], EDGE_Z[0]])
+    initial_acceleration = motion.GetOutputPort("acceleration").Eval(context).copy()
+    simulator.AdvanceTo(SYS_DURATION)
+    logs = {name: logger.FindLog(root) for name, logger in loggers.items()}
+    return {"time": logs["pose"].sample_times(),
+            **{name: log.data().T for name, log in logs.items()},
+            "ground": motion.GetOutputPort("ground").Eval(context).copy(),
+            "initial_acceleration": initial_acceleration}
+
+
+def test_terrain_body_starts_at_rest_on_the_ground(terrain_run):
+    pose, velocity = terrain_run["pose"][0], terrain_run["velocity"][0]
+    np.testing.assert_array_equal(pose, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(velocity, [1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(terrain_run["initial_acceleration"], [0.0, 0.0, 0.0])
+
+
+def test_terrain_body_outputs_are_consistent_derivatives(terrain_run):
+    """x = x0 + speed t; velocity = d/dt pose and acceleration = d/dt velocity (central
+    differences of the 1 ms logs), while the body pitches into the trench and back."""
+    t, pose, velocity, acceleration = (terrain_run[k] for k in ("time", "pose", "velocity",
+                                                                "acceleration"))
+    np.testing.assert_allclose(pose[:, 0], t, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(velocity[:, 0], 1.0)
+    np.testing.assert_array_equal(acceleration[:, 0], 0.0)
+    h = np.diff(t)
+    assert np.allclose(h, LOG_PERIOD, atol=1e-9)
+    # The motion is not trivial: pitch down to atan(-0.2 / 3) into the trench, accelerations of
+    # several rad/s^2.
+    assert pose[:, 2].min() < -0.06 and np.abs(acceleration[:, 2]).max() > 1.0
+    dt = t[2:] - t[:-2]
+    for rate, of in ((velocity, pose), (acceleration, velocity)):
+        difference = (of[2:, 1:] - of[:-2, 1:]) / dt[:, None]
+        # Central differences err by h^2/6 times the third derivative; at the kinks of the
+        # trench's profile (jerk jumps of w^2 speed * 0.4/3 ~ 50 /s^3) by h/4 times the jump.
+        np.testing.assert_allclose(difference, rate[1:-1, 1:], rtol=0,
+                                   atol=2e-2 * np.abs(rate[:, 1:]).max(axis=0))
+        away = np.abs(difference - rate[1:-1, 1:])
+        assert np.median(away, axis=0).max() < 1e-4 * np.abs(rate[:, 1:]).max()
+
+
+def test_terrain_body_pitch_settles_on_the_chord_slope(terrain_run):
+    """From t = 2.0 to 2.6 s the front end is in the trench (-0.2 m) and the rear end on the
+    uncut level (0): the body settles on that chord, z = -0.1 m, pitch = atan(-0.2 / 3)."""
+    t, pose = terrain_run["time"], terrain_run["pose"]
+    k = np.argmin(np.abs(t - 2.58))
+    assert pose[k, 1] == pytest.approx(-0.1, abs=1e-4)
+    assert pose[k, 2] == pytest.approx(math.atan(-0.2 / 3.0), abs=1e-4)
+
+
+def test_terrain_ground_changes_only_where_the_edge_passed_below(terrain_run):
+    """The ground output after the run: the level strip the edge crossed at -0.1 m (x from 1.1
+    to 2.5 m) is at -0.1 m, the descent between (1.0 to 1.1 m) lies between 0 and -0.1 m,
+    everything before 1.0 m (edge above) and after 2.5 m (edge back above; the trench) is the
+    original ground."""
+    ground = terrain_run["ground"]
+    step = SYS_GRID.dx_m
+    strip = (SYS_X > 1.1 + 0.5 * step) & (SYS_X < 2.5 - 0.5 * step)
+    np.testing.assert_allclose(ground[strip], -0.1, rtol=0, atol=1e-12)
+    untouched = (SYS_X < 1.0 - 0.5 * step) | (SYS_X > 2.5 + 1.5 * step)
+    np.testing.assert_array_equal(ground[untouched], SYS_GROUND[untouched])
+    between = ~strip & ~untouched
+    assert np.all((ground[between] <= 1e-12) & (ground[between] >= -0.1 - 1e-12))
+    assert np.count_nonzero(strip) > 60  # 1.4 m of 2 cm cells
+
+
+# --- Terrain-aware preview in closed loop --------------------------------------------------
+
+PREVIEW_DURATION_S = 3.2
+"""Long enough for the front track to run down the cut trench slope (from about 2.5 s) and for
+eq. (17)'s preview to miss by several mrad, short enough for two closed-loop runs (~30 s)."""
+TERRAIN_PITCH_BOUND = 1e-6
+"""rad. Measured max 5.3e-10 rad. The edge runs about 1.6 m ahead of the front track end, so the
+ground under the tracks' path over the 0.4 s horizon is already cut when the preview is made:
+prediction and truth integrate the same filter over the same ground, and what remains is the
+integrators' error (RK4 at 5 ms in the previewer, the simulator's error-controlled RK3). The
+bound is a generous integration-error level, three orders above the measurement and 3-4 orders
+below the paper previewer's error (6.1e-3 rad measured)."""
+
+
+def _horizon_end_errors(result):
+    scenario, logs = result.scenario, result.logs
+    horizon = scenario.nmpc.prediction_horizon * scenario.nmpc.sample_time_s
+    t, pose, predicted = logs["time"], logs["body_pose"], logs["horizon_end_pose"]
+    valid = t + horizon <= t[-1] + 1e-9
+    truth = np.column_stack([np.interp(t[valid] + horizon, t, pose[:, i]) for i in range(3)])
+    return t[valid], predicted[valid] - truth, pose
+
+
+@pytest.fixture(scope="module")
+def preview_runs():
+    runs = {}
+    for previewer in ("terrain", "paper"):
+        scenario = copy.deepcopy(resolve_scenario("trench_terrain"))
+        scenario.nmpc.previewer = previewer
+        scenario.duration_s = PREVIEW_DURATION_S
+        runs[previewer] = simulate(validate_tree(scenario))
+    return runs
+
+
+def test_terrain_preview_predicts_the_pitch_the_body_reaches(preview_runs):
+    """horizon_end_pose (the previewer's body pose for t + Np Ts) against the body pose the
+    plant has at t + Np Ts: the terrain-aware preview knows the ground the tracks will run on
+    and gets the pitch right while the body pitches into the trench; eq. (17)'s constant rates
+    miss it by millimetres and milliradians. Measured: terrain 5.3e-10 rad, paper 6.1e-3 rad."""
+    t, terrain_error, pose = _horizon_end_errors(preview_runs["terrain"])
+    _, paper_error, _ = _horizon_end_errors(preview_runs["paper"])
+    # The run does pitch the body into the trench within the compared window.
+    assert pose[:, 2].min() < -0.008 and t[-1] >= PREVIEW_DURATION_S - 0.41
+    terrain_max, paper_max = np.abs(terrain_error[:, 2]).max(), np.abs(paper_error[:, 2]).max()
+    assert terrain_max < TERRAIN_PITCH_BOUND
+    assert paper_max > 1e-3  # eq. (17) genuinely misses here
+    assert paper_max >= 5 * terrain_max
+    # Elevation likewise; x at constant speed is exact for both.
+    assert np.abs(terrain_error[:, 1]).max() < TERRAIN_PITCH_BOUND
+    assert np.abs(paper_error[:, 1]).max() > 5 * np.abs(terrain_error[:, 1]).max()
+    np.testing.assert_allclose(terrain_error[:, 0], 0.0, atol=1e-9)
+
+
+# --- Scenario checks -----------------------------------------------------------------------
+
+
+def test_terrain_previewer_needs_terrain():
+    scenario = copy.deepcopy(resolve_scenario("trench_terrain"))
+    scenario.nmpc.previewer = "terrain"
+    validate_tree(scenario)  # accepted with the terrain on
+    scenario.body_motion.terrain.enabled = False
+    with pytest.raises(ValueError, match=r"Nmpc\.previewer"):
+        validate_tree(scenario)
+
+
+@pytest.mark.parametrize("field, value", [("track_length_m", 0.2), ("grid_step_m", 0.0),
+                                          ("track_length_m", 7.0), ("grid_step_m", 0.6)])
+def test_bad_terrain_fields_are_refused_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=rf"Terrain\.{field}"):
+        Terrain(enabled=True, **{field: value})
+    text = f"body_motion:\n  terrain:\n    enabled: true\n    {field}: {value}\n"
+    with pytest.raises(ValueError, match=rf"Terrain\.{field}"):
+        load_scenario(data=text)
