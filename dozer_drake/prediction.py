@@ -16,6 +16,12 @@ Smooth approximations (model only; the plant keeps the exact forms):
   the return pressure);
 - sqrt(|dp|) of eq. (8) has the plant's laminar transition already (ValveParams).
 
+Limit of validity: at 6 substeps the discretisation is stable in normal operation (the stiffest
+mode, friction's, is about 150 1/s), but not where the piston stalls at an end of its stroke
+with the valve open: the nearly empty chamber (dead volume only) then equalises with the supply
+through the orifice's laminar region at about 3000 1/s, and RK4 diverges. The joint-range
+constraint keeps plans inside the stroke; tests/test_prediction.py records the limit.
+
 Exact gradients: the rollout is evaluated at complex inputs U + i h e_j, one batch row per
 decision variable. With h = 1e-30 the imaginary part divided by h is the derivative of the
 discrete-time map to machine precision (complex-step differentiation: no subtraction, hence no

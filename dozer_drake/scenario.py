@@ -7,9 +7,11 @@ simulated. Every error names the field.
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass, field
 
 import numpy as np
+import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from pydrake.systems.analysis import SimulatorConfig
 
@@ -177,9 +179,12 @@ class Nmpc:
     w_weight: float = 50.0
     """Terminal weight W of eq. (15) (1/rad^2)."""
     substeps: int = 6
-    """RK4 substeps of the prediction model per Ts, in [1, 100]."""
+    """RK4 substeps of the prediction model per Ts, in [3, 100]: with fewer, RK4 is unstable on
+    the default machine's friction mode (about 150 1/s at rest), and 4 resolve its 15 Hz
+    hydraulic mode so poorly that loaded solves stall."""
     friction_smoothing_m_s: float = 0.005
-    """Width of the tanh replacing sign() in the model's friction (m/s, > 0)."""
+    """Width of the tanh replacing sign() in the model's friction (m/s), in [0.002, 0.1]:
+    narrower makes the friction mode too stiff for RK4 at rest."""
     opening_smoothing: float = 0.01
     """Spool travel over which the model's opening tables are rounded (> 0)."""
     cost_scale: float = 1.0e3
@@ -215,11 +220,12 @@ class Nmpc:
         for name in ("q_weight", "r_weight", "w_weight"):
             _require(getattr(self, name) >= 0, f"Nmpc.{name}", "a weight >= 0",
                      getattr(self, name))
-        for name in ("q_growth", "friction_smoothing_m_s", "opening_smoothing", "cost_scale",
-                     "optimality_tolerance"):
+        _require(0.002 <= self.friction_smoothing_m_s <= 0.1, "Nmpc.friction_smoothing_m_s",
+                 "[0.002, 0.1] m/s", self.friction_smoothing_m_s)
+        for name in ("q_growth", "opening_smoothing", "cost_scale", "optimality_tolerance"):
             _require(getattr(self, name) > 0, f"Nmpc.{name}", "a value > 0", getattr(self, name))
-        _require(isinstance(self.substeps, int) and 1 <= self.substeps <= 100, "Nmpc.substeps",
-                 "an integer in [1, 100]", self.substeps)
+        _require(isinstance(self.substeps, int) and 3 <= self.substeps <= 100, "Nmpc.substeps",
+                 "an integer in [3, 100]", self.substeps)
         _require(isinstance(self.max_iterations, int) and self.max_iterations >= 1,
                  "Nmpc.max_iterations", "an integer >= 1", self.max_iterations)
         _require(self.previewer in ("paper", "terrain"), "Nmpc.previewer",
@@ -378,9 +384,48 @@ def validate_tree(obj):
     return obj
 
 
+def _wrong_type(schema, data, path: str) -> str | None:
+    """The first field of `data` whose value does not fit the dataclass `schema`'s type, as a
+    message naming it (the YAML loader's own message does not name the field)."""
+    if not (dataclasses.is_dataclass(schema) and isinstance(data, dict)):
+        return None
+    hints = typing.get_type_hints(schema)
+    for name, value in data.items():
+        hint = hints.get(name)
+        where = f"{path}.{name}" if path else f"{schema.__name__}.{name}"
+        if hint is None:
+            continue
+        if dataclasses.is_dataclass(hint):
+            found = _wrong_type(hint, value, f"{hint.__name__}")
+        elif hint is float:
+            found = None if isinstance(value, (int, float)) and not isinstance(value, bool) \
+                else f"{where} = {value!r} has the wrong type: accepted a number"
+        elif hint is int or hint is bool or hint is str:
+            found = None if type(value) is hint else \
+                f"{where} = {value!r} has the wrong type: accepted {hint.__name__}"
+        elif typing.get_origin(hint) is list:
+            ok = isinstance(value, list) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            found = None if ok else f"{where} = {value!r} has the wrong type: accepted a list " \
+                "of numbers"
+        else:
+            found = None
+        if found:
+            return found
+    return None
+
+
 def load_scenario(filename: str | None = None, data: str | None = None) -> Scenario:
-    """Loads and validates a scenario from a YAML file or string."""
-    scenario = yaml_load_typed(schema=Scenario, filename=filename, data=data)
+    """Loads and validates a scenario from a YAML file or string. Unknown keys, wrong types and
+    out-of-range values raise an error naming the field."""
+    try:
+        scenario = yaml_load_typed(schema=Scenario, filename=filename, data=data)
+    except (ValueError, TypeError) as error:
+        text = data if data is not None else open(filename).read()
+        message = _wrong_type(Scenario, yaml.safe_load(text) or {}, "")
+        if message is None:
+            raise
+        raise ValueError(message) from error
     return validate_tree(scenario)
 
 

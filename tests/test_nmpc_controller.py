@@ -165,12 +165,11 @@ def test_plan_respects_the_input_bounds(controller, offset, saturated):
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollouts
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="BUG: the RK4 prediction (6 substeps of 6.7 ms) diverges "
-                   "once the piston reaches its end stop (stop damping 2e6 N s/m gives the joint "
-                   "a ~690 1/s rate, beyond RK4's 418 1/s), so near the stroke end the cost is "
-                   "inf/NaN and SNOPT fails (kSolverSpecificError or kIterationLimit after 1-3 s): "
-                   "fallback instead of a plan that approaches the limit. See "
-                   "test_prediction.py.")
+                   reason="Known limit of the prediction model (prediction.py): "
+                   "where the piston stalls at an end stop with the valve open, the nearly empty "
+                   "chamber equalises with the supply through the orifice's laminar region at "
+                   "about 3000 1/s, beyond RK4's stability at 6 substeps (12 still diverge, 100 "
+                   "do not), so rollouts into the stop diverge and the solve falls back.")
 def test_joint_range_constraint_near_the_stroke_end(controller):
     """From 0.01 rad below full retraction with a reference beyond it, the plan must raise the
     blade towards the limit without predicting it past the limit."""

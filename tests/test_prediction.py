@@ -353,11 +353,11 @@ def test_default_smoothing_deadband_leak_is_bounded():
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollout
 @pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="BUG: at the default substeps (Ts / 6 = 6.7 ms) RK4 is "
-                   "unstable on the end stop: its damping (2e6 N s/m) gives the joint a rate of "
-                   "count J^2 c / J_b = 690 1/s, beyond RK4's 2.79 / h = 418 1/s, so a rollout "
-                   "that reaches either stroke end diverges (1e120) or turns NaN. 12-16 "
-                   "substeps or a softer model end stop would do.")
+                   reason="Known limit of the prediction model (prediction.py): "
+                   "where the piston stalls at an end stop with the valve open, the nearly empty "
+                   "chamber equalises with the supply through the orifice's laminar region at "
+                   "about 3000 1/s, beyond RK4's stability at 6 substeps (12 still diverge, 100 "
+                   "do not), so rollouts into the stop diverge and the solve falls back.")
 @pytest.mark.parametrize("end", ["full retraction", "full extension"])
 def test_rollout_into_the_end_stop_stays_bounded(end):
     lo, hi = physics.joint_range(P.arm, P.cylinder)

@@ -21,10 +21,6 @@ def test_unknown_key_is_refused_naming_it(text, field):
         load_scenario(data=text)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="BUG: pydrake's yaml_load_typed reports a wrong scalar "
-                   "type as \"could not convert string to float: '...'\" without the field's "
-                   "name; load_scenario passes it on unchanged.")
 @pytest.mark.parametrize("text, field", [
     ("duration_s: abc\n", r"duration_s"),
     ("nmpc:\n  q_weight: lots\n", r"q_weight"),

@@ -2,6 +2,8 @@
 judged by where the MultibodyPlant puts the blade edge against the scenario's own desired
 elevation, recomputed here from scenario.reference (not from anything the controller logs)."""
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -12,8 +14,12 @@ from dozer_drake.simulation import simulate
 pytestmark = pytest.mark.slow
 
 
-def _run(name):
+@functools.cache
+def _run(name, estimator=False):
     scenario = resolve_scenario(name)
+    if estimator:  # the offset-free variant of dozer_drake.compare
+        scenario.estimator.enabled = True
+        scenario.nmpc.use_body_pitch = True
     result = simulate(scenario)
     logs = result.logs
     t = logs["time"]
@@ -69,3 +75,31 @@ def test_load_shows_the_papers_defect():
     scenario, result, error = _run("load")
     assert scenario.edge_load.downward_force_n == 2.0e4
     assert np.max(np.abs(error)) > 10e-3
+
+
+def test_load_degrades_the_papers_controller():
+    """What the paper's defect looks like on this plant: the unknown 20 kN load multiplies the
+    RMS error of scenario 1 and leaves a standing sag while the blade holds still at the end."""
+    _, _, still = _run("stationary")
+    scenario, result, loaded = _run("load")
+    t = result.logs["time"]
+    assert np.sqrt(np.mean(loaded**2)) > 3.0 * np.sqrt(np.mean(still**2))
+    assert np.min(loaded[t >= 8.0]) < -0.8e-3  # the blade sags (below its reference)
+
+
+def test_load_estimator_removes_the_sag():
+    """Issue 5: with the load observer's estimate in the model, within 5 mm after the first
+    second and 2 mm in steady state (the last 2 s, the blade holding still)."""
+    scenario, result, error = _run("load", estimator=True)
+    t = result.logs["time"]
+    assert np.max(np.abs(error[t >= 1.0])) <= 5e-3
+    assert np.max(np.abs(error[t >= 8.0])) <= 2e-3
+    assert result.solve_log.failures <= 2
+
+
+def test_depth_dependent_load_with_estimator_within_5_mm():
+    """Issue 5: the trench cut against soil whose force grows with depth, with the estimator:
+    within 5 mm throughout the cut."""
+    scenario, result, error = _run("trench_soil", estimator=True)
+    assert np.max(np.abs(error)) <= 5e-3
+    assert np.max(result.logs["cut_depth"][:, 0]) > 0.19  # the soil load did build up

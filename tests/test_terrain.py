@@ -236,67 +236,98 @@ def test_terrain_body_starts_at_rest_on_the_ground(terrain_run):
     np.testing.assert_array_equal(terrain_run["initial_acceleration"], [0.0, 0.0, 0.0])
 
 
+def _kink_times(ground_under_rear, ground_under_front):
+    """When a track end (rear at t - 1.5 m, front at t + 1.5 m) crosses a grid point where the
+    piecewise-linear ground's slope changes: there the target's rate jumps."""
+    times = []
+    for ground, offset in ((ground_under_rear, 1.5), (ground_under_front, -1.5)):
+        slope_change = np.diff(np.diff(ground))
+        times.extend(SYS_X[1:-1][np.abs(slope_change) > 1e-9] + offset)
+    times = np.array(times)
+    return times[(times > 0) & (times < SYS_DURATION)]
+
+
 def test_terrain_body_outputs_are_consistent_derivatives(terrain_run):
     """x = x0 + speed t; velocity = d/dt pose and acceleration = d/dt velocity (central
-    differences of the 1 ms logs), while the body pitches into the trench and back."""
+    differences of the 1 ms logs), while the body pitches into the trench and onto the cut."""
     t, pose, velocity, acceleration = (terrain_run[k] for k in ("time", "pose", "velocity",
                                                                 "acceleration"))
     np.testing.assert_allclose(pose[:, 0], t, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(velocity[:, 0], 1.0)
     np.testing.assert_array_equal(acceleration[:, 0], 0.0)
-    h = np.diff(t)
-    assert np.allclose(h, LOG_PERIOD, atol=1e-9)
+    h = LOG_PERIOD
+    np.testing.assert_allclose(np.diff(t), h, rtol=0, atol=1e-9)
     # The motion is not trivial: pitch down to atan(-0.2 / 3) into the trench, accelerations of
-    # several rad/s^2.
-    assert pose[:, 2].min() < -0.06 and np.abs(acceleration[:, 2]).max() > 1.0
-    dt = t[2:] - t[:-2]
-    for rate, of in ((velocity, pose), (acceleration, velocity)):
-        difference = (of[2:, 1:] - of[:-2, 1:]) / dt[:, None]
-        # Central differences err by h^2/6 times the third derivative; at the kinks of the
-        # trench's profile (jerk jumps of w^2 speed * 0.4/3 ~ 50 /s^3) by h/4 times the jump.
-        np.testing.assert_allclose(difference, rate[1:-1, 1:], rtol=0,
-                                   atol=2e-2 * np.abs(rate[:, 1:]).max(axis=0))
-        away = np.abs(difference - rate[1:-1, 1:])
-        assert np.median(away, axis=0).max() < 1e-4 * np.abs(rate[:, 1:]).max()
+    # several m/s^2 and rad/s^2.
+    assert pose[:, 2].min() < -0.06
+    assert np.all(np.abs(acceleration[:, 1:]).max(axis=0) > 3.0)
+
+    def central_difference(signal):
+        return (signal[2:, 1:] - signal[:-2, 1:]) / (2 * h)
+
+    # Velocity: a central difference errs by h^2/6 times the jerk, at most w^2 times the largest
+    # jump of the target's rate (the cut ramp's slope -1.5 levelling out under the rear end:
+    # 0.75 m/s in z), 4.4e-5 m/s. Measured 4.6e-5 m/s, 3.1e-5 rad/s.
+    velocity_error = np.abs(central_difference(pose) - velocity[1:-1, 1:])
+    assert velocity_error.max() < 1e-4
+    # Acceleration: where the target's rate jumps (a kink of the ground under a track end) the
+    # jerk jumps by w^2 times it, and the central difference errs by up to h/4 times that:
+    # z: w^2 * 0.5 * 1.5 m/s, pitch: w^2 * 1.5 / 3 rad/s (+20 %). Measured 0.066 and 0.044.
+    acceleration_error = np.abs(central_difference(velocity) - acceleration[1:-1, 1:])
+    kink_bound = 1.2 * h / 4 * W**2 * 1.0 * 1.5 * np.array([0.5, 1.0 / 3.0])
+    assert np.all(acceleration_error.max(axis=0) < kink_bound)
+    # More than a step away from every kink, only the smooth h^2 term remains (measured 1.4e-3,
+    # against accelerations of 3-5 units).
+    kinks = _kink_times(terrain_run["ground"], SYS_GROUND)
+    assert kinks.size >= 5
+    away = np.min(np.abs(t[1:-1, None] - kinks[None, :]), axis=1) > 1.5 * h
+    assert acceleration_error[away].max() < 5e-3
 
 
 def test_terrain_body_pitch_settles_on_the_chord_slope(terrain_run):
-    """From t = 2.0 to 2.6 s the front end is in the trench (-0.2 m) and the rear end on the
-    uncut level (0): the body settles on that chord, z = -0.1 m, pitch = atan(-0.2 / 3)."""
+    """From t = 2.0 s the front end is in the trench (-0.2 m) and until 2.53 s the rear end on
+    the uncut level (0): the body settles on that chord, z = -0.1 m, pitch = atan(-0.2 / 3)."""
     t, pose = terrain_run["time"], terrain_run["pose"]
-    k = np.argmin(np.abs(t - 2.58))
+    k = np.argmin(np.abs(t - 2.5))
     assert pose[k, 1] == pytest.approx(-0.1, abs=1e-4)
     assert pose[k, 2] == pytest.approx(math.atan(-0.2 / 3.0), abs=1e-4)
 
 
+def _edge_path_z(x):
+    """The edge's elevation as a function of its x (its path is linear in t, x = 0.5 + t)."""
+    return np.interp(x, EDGE_X, EDGE_Z)
+
+
 def test_terrain_ground_changes_only_where_the_edge_passed_below(terrain_run):
-    """The ground output after the run: the level strip the edge crossed at -0.1 m (x from 1.1
-    to 2.5 m) is at -0.1 m, the descent between (1.0 to 1.1 m) lies between 0 and -0.1 m,
-    everything before 1.0 m (edge above) and after 2.5 m (edge back above; the trench) is the
-    original ground."""
+    """The ground output after the run: where the edge's path went below the original ground
+    (x from 1.033 to 2.567 m, the descent crossing 0 at 1.0 + 0.1 / 3, the ascent at
+    2.5 + 0.2 / 3) the ground is the path; everywhere else, the original ground (before the
+    cut, and after it the trench that the edge passed above)."""
     ground = terrain_run["ground"]
-    step = SYS_GRID.dx_m
-    strip = (SYS_X > 1.1 + 0.5 * step) & (SYS_X < 2.5 - 0.5 * step)
-    np.testing.assert_allclose(ground[strip], -0.1, rtol=0, atol=1e-12)
-    untouched = (SYS_X < 1.0 - 0.5 * step) | (SYS_X > 2.5 + 1.5 * step)
-    np.testing.assert_array_equal(ground[untouched], SYS_GROUND[untouched])
-    between = ~strip & ~untouched
-    assert np.all((ground[between] <= 1e-12) & (ground[between] >= -0.1 - 1e-12))
-    assert np.count_nonzero(strip) > 60  # 1.4 m of 2 cm cells
+    below = _edge_path_z(SYS_X) < SYS_GROUND
+    assert np.count_nonzero(below) == 77  # 1.04 .. 2.56 m in 2 cm steps
+    np.testing.assert_array_equal(ground[~below], SYS_GROUND[~below])
+    # The edge's 10 ms samples fall on grid points here, so the cut is exactly the path.
+    np.testing.assert_allclose(ground[below], _edge_path_z(SYS_X[below]), rtol=0, atol=1e-9)
+    level = (SYS_X > 1.11) & (SYS_X < 2.49)
+    np.testing.assert_allclose(ground[level], -0.1, rtol=0, atol=1e-12)
 
 
 # --- Terrain-aware preview in closed loop --------------------------------------------------
 
-PREVIEW_DURATION_S = 3.2
-"""Long enough for the front track to run down the cut trench slope (from about 2.5 s) and for
-eq. (17)'s preview to miss by several mrad, short enough for two closed-loop runs (~30 s)."""
+PREVIEW_DURATION_S = 4.0
+"""Long enough for the front track to run down the cut trench slope (from about 2.5 s, pitching
+the body to -0.052 rad by 4 s) and for eq. (17)'s preview to miss by several mrad; two
+closed-loop runs take about 25 s of wall time."""
 TERRAIN_PITCH_BOUND = 1e-6
-"""rad. Measured max 5.3e-10 rad. The edge runs about 1.6 m ahead of the front track end, so the
-ground under the tracks' path over the 0.4 s horizon is already cut when the preview is made:
+"""rad (and m, for the elevation). Measured max 5.3e-10 rad (7.9e-10 m). The edge runs about
+1.6 m ahead of the front track end (asserted), so the ground under the tracks' path over the
+0.4 s horizon is already cut when the preview is made:
 prediction and truth integrate the same filter over the same ground, and what remains is the
 integrators' error (RK4 at 5 ms in the previewer, the simulator's error-controlled RK3). The
 bound is a generous integration-error level, three orders above the measurement and 3-4 orders
-below the paper previewer's error (6.1e-3 rad measured)."""
+below the paper previewer's error (6.1e-3 rad, 9.2e-3 m measured). A bound of 5x the measured
+value would sit in the integrators' noise and break on any change of step sequence."""
 
 
 def _horizon_end_errors(result):
@@ -323,11 +354,16 @@ def test_terrain_preview_predicts_the_pitch_the_body_reaches(preview_runs):
     """horizon_end_pose (the previewer's body pose for t + Np Ts) against the body pose the
     plant has at t + Np Ts: the terrain-aware preview knows the ground the tracks will run on
     and gets the pitch right while the body pitches into the trench; eq. (17)'s constant rates
-    miss it by millimetres and milliradians. Measured: terrain 5.3e-10 rad, paper 6.1e-3 rad."""
+    miss it by millimetres and milliradians. Measured: terrain 5.3e-10 rad, paper 6.1e-3 rad
+    (at t = 2.59 s, as the front track runs down the cut slope)."""
     t, terrain_error, pose = _horizon_end_errors(preview_runs["terrain"])
     _, paper_error, _ = _horizon_end_errors(preview_runs["paper"])
     # The run does pitch the body into the trench within the compared window.
-    assert pose[:, 2].min() < -0.008 and t[-1] >= PREVIEW_DURATION_S - 0.41
+    assert pose[:, 2].min() < -0.04 and t[-1] >= PREVIEW_DURATION_S - 0.41
+    # The premise of the bound: the ground the tracks reach within the horizon is already cut.
+    logs = preview_runs["terrain"].logs
+    lead = logs["edge_position"][:, 0] - (logs["body_pose"][:, 0] + 1.5)
+    assert lead.min() > 1.0 * 0.4
     terrain_max, paper_max = np.abs(terrain_error[:, 2]).max(), np.abs(paper_error[:, 2]).max()
     assert terrain_max < TERRAIN_PITCH_BOUND
     assert paper_max > 1e-3  # eq. (17) genuinely misses here
