@@ -50,13 +50,14 @@ def cut_ground(grid: GroundGrid, heights, edge_from, edge_to) -> np.ndarray:
     lo, hi = min(x_a, x_b), max(x_a, x_b)
     x = grid.x
     swept = (x >= lo) & (x <= hi)
-    if not np.any(swept):
+    sub_grid = not np.any(swept)
+    if sub_grid:
         # The edge moved less than one grid step: cut the nearest point it stands over.
         i = int(round((x_b - grid.x0_m) / grid.dx_m))
         if 0 <= i < grid.n and abs(x[i] - x_b) <= 0.5 * grid.dx_m:
             swept = np.zeros(grid.n, dtype=bool)
             swept[i] = True
-    path = z_b if hi == lo else np.interp(x[swept], [x_a, x_b] if x_a < x_b else [x_b, x_a],
+    path = z_b if (hi == lo or sub_grid) else np.interp(x[swept], [x_a, x_b] if x_a < x_b else [x_b, x_a],
                                           [z_a, z_b] if x_a < x_b else [z_b, z_a])
     result = np.array(heights, dtype=float)
     result[swept] = np.minimum(result[swept], path)

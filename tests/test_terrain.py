@@ -90,11 +90,6 @@ def test_sub_grid_move_cuts_the_nearest_point_it_stands_over():
                                   np.zeros(21))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "BUG (minor) terrain.py cut_ground, the `path = ...` line: in the sub-grid branch the nearest "
-    "point can lie behind the move (here x = 0.5 for a move 0.52 -> 0.54); np.interp then holds "
-    "the path's value at its near end, the edge's PREVIOUS height z_a = -0.05, instead of its "
-    "current height z_b = -0.06 over that point. Fix: in the sub-grid branch use path = z_b."))
 def test_sub_grid_move_cuts_to_the_edge_height_even_behind_it():
     cut = cut_ground(COARSE, np.zeros(21), (0.52, -0.05), (0.54, -0.06))
     assert cut[5] == pytest.approx(-0.06, abs=1e-15)
