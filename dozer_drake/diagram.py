@@ -17,6 +17,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from dozer_drake import physics
 from dozer_drake.body_motion import BodyMotionSource, body_pose_trajectory
 from dozer_drake.hydraulics import CylinderHydraulics
+from dozer_drake.kinematics import edge_in_world
 from dozer_drake.load_observer import LoadObserver
 from dozer_drake.nmpc import NmpcController
 from dozer_drake.plant import (
@@ -29,7 +30,6 @@ from dozer_drake.plant import (
     velocity_indices,
 )
 from dozer_drake.previewer import DesiredElevation, ReferencePreviewer
-from dozer_drake.kinematics import edge_in_world
 from dozer_drake.scenario import EdgeLoad, Scenario, TestLaw
 from dozer_drake.soil import SoilCuttingLoad
 from dozer_drake.terrain import (

@@ -1,4 +1,4 @@
-"""CylinderHydraulics: chamber pressures of the lift cylinders and the torque they put on joint 1."""
+"""CylinderHydraulics: the lift cylinders' chamber pressures and their torque on joint 1."""
 
 from __future__ import annotations
 

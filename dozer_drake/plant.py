@@ -52,6 +52,18 @@ def position_indices(plant: MultibodyPlant) -> tuple[list[int], int]:
     return body, plant.GetJointByName(ARM_JOINT).position_start()
 
 
+def named_state(plant: MultibodyPlant, positions, velocities) -> np.ndarray:
+    """The plant's [q, v] from values named by joint: positions and velocities of
+    (body_x, body_z, body_pitch, joint1), in that order."""
+    q = np.zeros(plant.num_positions())
+    v = np.zeros(plant.num_velocities())
+    for name, qi, vi in zip((*BODY_JOINTS, ARM_JOINT), positions, velocities, strict=True):
+        joint = plant.GetJointByName(name)
+        q[joint.position_start()] = qi
+        v[joint.velocity_start()] = vi
+    return np.concatenate([q, v])
+
+
 def check_plant_matches(plant: MultibodyPlant, arm: ArmParams, tol: float = 1e-9) -> None:
     """Raises ValueError naming the ArmParams field that the model file contradicts."""
     context = plant.CreateDefaultContext()

@@ -18,7 +18,8 @@ class DesiredElevation:
 
     def __init__(self, domain: str, at: list[float], elevation_m: list[float]):
         if domain not in ("time", "space"):
-            raise ValueError(f"Reference.domain = {domain!r} is invalid: accepted 'time' or 'space'")
+            raise ValueError(f"Reference.domain = {domain!r} is invalid: accepted 'time' or "
+                             "'space'")
         self.domain = domain
         self._lo, self._hi = float(at[0]), float(at[-1])
         values = np.array([elevation_m], dtype=float)

@@ -57,8 +57,11 @@ def cut_ground(grid: GroundGrid, heights, edge_from, edge_to) -> np.ndarray:
         if 0 <= i < grid.n and abs(x[i] - x_b) <= 0.5 * grid.dx_m:
             swept = np.zeros(grid.n, dtype=bool)
             swept[i] = True
-    path = z_b if (hi == lo or sub_grid) else np.interp(x[swept], [x_a, x_b] if x_a < x_b else [x_b, x_a],
-                                          [z_a, z_b] if x_a < x_b else [z_b, z_a])
+    if hi == lo or sub_grid:
+        path = z_b
+    else:
+        (x_0, z_0), (x_1, z_1) = sorted([(x_a, z_a), (x_b, z_b)])
+        path = np.interp(x[swept], [x_0, x_1], [z_0, z_1])
     result = np.array(heights, dtype=float)
     result[swept] = np.minimum(result[swept], path)
     return result

@@ -38,7 +38,8 @@ class SpoolValve(LeafSystem):
     def DoCalcTimeDerivatives(self, context, derivatives):
         u = self.get_input_port(0).Eval(context)[0]
         if not np.isfinite(u):
-            raise RuntimeError(f"SpoolValve: non-finite valve command {u} at t={context.get_time()}")
+            raise RuntimeError(
+                f"SpoolValve: non-finite valve command {u} at t={context.get_time()}")
         x_v, x_v_dot = context.get_continuous_state_vector().CopyToVector()
         u = min(max(u, -1.0), 1.0)
         x_v_ddot = physics.spool_acceleration(self._params, x_v, x_v_dot, u)

@@ -19,7 +19,7 @@ from dozer_drake import physics
 from dozer_drake.diagram import body_motion_source
 from dozer_drake.load_observer import LoadObserver
 from dozer_drake.parameters import MachineParams
-from dozer_drake.plant import velocity_indices
+from dozer_drake.plant import named_state, velocity_indices
 from dozer_drake.scenario import BodyMotion, EdgeLoad, Estimator, Nmpc, Reference, Scenario
 from dozer_drake.simulation import simulate
 
@@ -109,15 +109,6 @@ def test_unmodelled_output_is_the_estimate_minus_the_body_motion_torque():
         estimate - body, rel=1e-12)
 
 
-def _plant_state(plant, q_named, v_named):
-    q = np.zeros(plant.num_positions())
-    v = np.zeros(plant.num_velocities())
-    for name, qi, vi in zip(("body_x", "body_z", "body_pitch", "joint1"), q_named, v_named,
-                            strict=True):
-        joint = plant.GetJointByName(name)
-        q[joint.position_start()] = qi
-        v[joint.velocity_start()] = vi
-    return np.concatenate([q, v])
 
 
 def _fixed_point(plant, observer, theta, theta_dot, pose, velocity, acceleration, p_a, p_b,
@@ -133,7 +124,7 @@ def _fixed_point(plant, observer, theta, theta_dot, pose, velocity, acceleration
     """
     plant_context = plant.CreateDefaultContext()
     body_v, arm_v = velocity_indices(plant)
-    plant.SetPositionsAndVelocities(plant_context, _plant_state(
+    plant.SetPositionsAndVelocities(plant_context, named_state(
         plant, [*pose, theta], [*velocity, theta_dot]))
     mass = plant.CalcMassMatrix(plant_context)
     rhs = plant.CalcGravityGeneralizedForces(plant_context) - plant.CalcBiasTerm(plant_context)

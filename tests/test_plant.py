@@ -12,6 +12,7 @@ from dozer_drake.plant import (
     BladeEdgeSensor,
     EdgeForceToGeneralized,
     check_plant_matches,
+    named_state,
     position_indices,
     velocity_indices,
 )
@@ -44,16 +45,6 @@ def _random_states(n, seed=7):
     return q, v
 
 
-def _plant_state(plant, q_named, v_named):
-    """[q, v] in the plant's ordering from named values (x, z, pitch, theta1)."""
-    q = np.zeros(plant.num_positions())
-    v = np.zeros(plant.num_velocities())
-    joints = ("body_x", "body_z", "body_pitch", "joint1")
-    for name, qi, vi in zip(joints, q_named, v_named, strict=True):
-        joint = plant.GetJointByName(name)
-        q[joint.position_start()] = qi
-        v[joint.velocity_start()] = vi
-    return np.concatenate([q, v])
 
 
 def test_model_structure(plant):
@@ -88,7 +79,7 @@ def test_blade_edge_world_position_by_hand_kinematics(plant):
     context = sensor.CreateDefaultContext()
     q_all, v_all = _random_states(6)
     for q, v in zip(q_all, v_all, strict=True):
-        sensor.GetInputPort("plant_state").FixValue(context, _plant_state(plant, q, v))
+        sensor.GetInputPort("plant_state").FixValue(context, named_state(plant, q, v))
         np.testing.assert_allclose(sensor.GetOutputPort("edge_position").Eval(context),
                                    _edge_by_hand(*q), rtol=0, atol=1e-12)
 
@@ -97,7 +88,7 @@ def test_arm_mass_properties_in_plant(plant):
     context = plant.CreateDefaultContext()
     _, arm_v = velocity_indices(plant)
     for theta in (-0.2, 0.0, 0.25):
-        plant.SetPositionsAndVelocities(context, _plant_state(plant, [0, 0, 0, theta],
+        plant.SetPositionsAndVelocities(context, named_state(plant, [0, 0, 0, theta],
                                                               np.zeros(4)))
         mass = plant.CalcMassMatrix(context)
         assert mass[arm_v, arm_v] == pytest.approx(28000.0, rel=1e-12)
@@ -116,7 +107,7 @@ def test_arm_acceleration_with_still_body_is_eq_1(plant, theta, theta_dot, tau, 
     context = plant.CreateDefaultContext()
     body_v, arm_v = velocity_indices(plant)
     plant.SetPositionsAndVelocities(
-        context, _plant_state(plant, [0.3, -0.1, pitch, theta], [0, 0, 0, theta_dot]))
+        context, named_state(plant, [0.3, -0.1, pitch, theta], [0, 0, 0, theta_dot]))
     mass = plant.CalcMassMatrix(context)
     gravity = plant.CalcGravityGeneralizedForces(context)
     bias = plant.CalcBiasTerm(context)
@@ -146,7 +137,7 @@ def test_edge_force_downward_gives_lever_arm_torque(plant):
     force = 2.0e4
     q_all, v_all = _random_states(5, seed=11)
     for q, v in zip(q_all, v_all, strict=True):
-        system.GetInputPort("plant_state").FixValue(context, _plant_state(plant, q, v))
+        system.GetInputPort("plant_state").FixValue(context, named_state(plant, q, v))
         system.GetInputPort("edge_force").FixValue(context, [0.0, -force])
         generalized = system.GetOutputPort("generalized_force").Eval(context)
         edge = _edge_by_hand(*q)
@@ -166,7 +157,7 @@ def test_edge_force_general_direction_is_moment_about_joint_axis(plant):
     q_all, v_all = _random_states(4, seed=3)
     f = np.array([-3.0e4, 1.2e4])
     for q, v in zip(q_all, v_all, strict=True):
-        system.GetInputPort("plant_state").FixValue(context, _plant_state(plant, q, v))
+        system.GetInputPort("plant_state").FixValue(context, named_state(plant, q, v))
         system.GetInputPort("edge_force").FixValue(context, f)
         r = _edge_by_hand(*q) - _joint1_by_hand(*q[:3])
         # Moment about the joint axis (-y) of the force at r, both in the x-z plane.

@@ -4,28 +4,19 @@ import numpy as np
 import pytest
 
 from dozer_drake.diagram import body_motion_source
-from dozer_drake.plant import PrescribedBodyMotion, velocity_indices
+from dozer_drake.plant import PrescribedBodyMotion, named_state, velocity_indices
 from dozer_drake.scenario import BodyMotion, Scenario
 from dozer_drake.simulation import simulate
 
 OMEGA = 30.0  # default correction frequency (rad/s): kp = OMEGA^2, kd = 2 OMEGA
 
 
-def _plant_state(plant, q_named, v_named):
-    q = np.zeros(plant.num_positions())
-    v = np.zeros(plant.num_velocities())
-    joints = ("body_x", "body_z", "body_pitch", "joint1")
-    for name, qi, vi in zip(joints, q_named, v_named, strict=True):
-        joint = plant.GetJointByName(name)
-        q[joint.position_start()] = qi
-        v[joint.velocity_start()] = vi
-    return np.concatenate([q, v])
 
 
 def _driver_case(plant, q, v, pose, velocity, acceleration, applied):
     driver = PrescribedBodyMotion(plant)
     context = driver.CreateDefaultContext()
-    driver.GetInputPort("plant_state").FixValue(context, _plant_state(plant, q, v))
+    driver.GetInputPort("plant_state").FixValue(context, named_state(plant, q, v))
     driver.GetInputPort("desired_pose").FixValue(context, pose)
     driver.GetInputPort("desired_velocity").FixValue(context, velocity)
     driver.GetInputPort("desired_acceleration").FixValue(context, acceleration)
@@ -62,7 +53,7 @@ def test_on_track_body_reaches_desired_acceleration(plant, seed):
     # Body exactly on its prescribed pose and velocity: the PD correction vanishes.
     forces = _driver_case(plant, q, v, q[:3], v[:3], desired_acc, applied)
     assert forces[arm_v] == 0.0
-    state = _plant_state(plant, q, v)
+    state = named_state(plant, q, v)
     vdot = _accelerations(plant, state, applied + forces)
     np.testing.assert_allclose(vdot[body_v], desired_acc, rtol=0, atol=1e-9)
 
@@ -80,7 +71,7 @@ def test_off_track_body_gets_pd_corrected_acceleration(plant, seed):
     applied = rng.uniform(-1e4, 1e4, 4)  # any other forces, e.g. an edge load on every joint
     forces = _driver_case(plant, q, v, pose, velocity, desired_acc, applied)
     assert forces[arm_v] == 0.0
-    vdot = _accelerations(plant, _plant_state(plant, q, v), applied + forces)
+    vdot = _accelerations(plant, named_state(plant, q, v), applied + forces)
     expected = (desired_acc + OMEGA**2 * (pose - np.array(q[:3]))
                 + 2 * OMEGA * (velocity - v[:3]))
     np.testing.assert_allclose(vdot[body_v], expected, rtol=0, atol=1e-9)

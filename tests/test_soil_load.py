@@ -8,7 +8,7 @@ import pytest
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.framework import DiagramBuilder
 
-from dozer_drake.plant import BladeEdgeSensor, EdgeForceToGeneralized, velocity_indices
+from dozer_drake.plant import BladeEdgeSensor, EdgeForceToGeneralized, named_state, velocity_indices
 from dozer_drake.soil import (
     STANDSTILL_BAND_M_S,
     SoilCuttingLoad,
@@ -22,16 +22,6 @@ SLOPED = SoilParams(enabled=True, vertical_n_per_m=1.5e5, horizontal_n_per_m=3.0
                     ground_at_m=[0.0, 10.0, 12.0], ground_elevation_m=[0.0, -0.5, -0.5])
 
 
-def _plant_state(plant, q_named, v_named):
-    """[q, v] in the plant's ordering from named values (x, z, pitch, theta1)."""
-    q = np.zeros(plant.num_positions())
-    v = np.zeros(plant.num_velocities())
-    for name, qi, vi in zip(("body_x", "body_z", "body_pitch", "joint1"), q_named, v_named,
-                            strict=True):
-        joint = plant.GetJointByName(name)
-        q[joint.position_start()] = qi
-        v[joint.velocity_start()] = vi
-    return np.concatenate([q, v])
 
 
 def test_defaults_give_the_paper_load_at_the_trench_depth():
@@ -178,7 +168,7 @@ def test_joint_torque_is_the_moment_of_the_cutting_force(plant):
     states = [([1.0, -0.1, 0.0, -0.15], 1.0), ([4.0, -0.2, -0.05, -0.08], 0.6),
               ([6.0, -0.3, 0.06, -0.15], 1.2), ([8.0, -0.35, -0.1, -0.05], -0.5)]
     for q, speed in states:
-        state = _plant_state(plant, q, [speed, 0.0, 0.0, 0.0])
+        state = named_state(plant, q, [speed, 0.0, 0.0, 0.0])
         diagram.get_input_port(0).FixValue(context, state)
         diagram.GetInputPort("body_velocity").FixValue(context, [speed, 0.0, 0.0])
         plant.SetPositionsAndVelocities(plant_context, state)
