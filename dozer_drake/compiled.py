@@ -67,11 +67,24 @@ _rk4_sample = _NAMESPACE["rk4_sample"]
 
 @numba.njit(cache=True)
 def _rollout_directions(constants, x0, inputs, horizon, step, substeps, tau_ext, pitch, out):
-    """out[j, k] = x_{k+1} of the rollout with u_j perturbed by i * COMPLEX_STEP."""
+    """out[j, k] = x_{k+1} of the rollout with u_j perturbed by i * COMPLEX_STEP.
+
+    Before sample j the perturbation has no effect, so direction j starts from direction 0's
+    (real) state there instead of repeating those samples."""
     nc = inputs.shape[0]
     for j in range(nc):
-        x = (x0[0] + 0j, x0[1] + 0j, x0[2] + 0j, x0[3] + 0j, x0[4] + 0j, x0[5] + 0j)
-        for k in range(horizon):
+        if j == 0:
+            x = (x0[0] + 0j, x0[1] + 0j, x0[2] + 0j, x0[3] + 0j, x0[4] + 0j, x0[5] + 0j)
+        else:
+            for k in range(min(j, horizon)):
+                for i in range(6):
+                    out[j, k, i] = out[0, k, i].real
+            if j >= horizon:
+                continue
+            x = (out[0, j - 1, 0].real + 0j, out[0, j - 1, 1].real + 0j,
+                 out[0, j - 1, 2].real + 0j, out[0, j - 1, 3].real + 0j,
+                 out[0, j - 1, 4].real + 0j, out[0, j - 1, 5].real + 0j)
+        for k in range(j, horizon):
             index = min(k, nc - 1)
             u = inputs[index] + (1j * 1.0e-30 if index == j else 0j)
             x = _rk4_sample(constants, x, u, tau_ext, pitch, step, substeps)
