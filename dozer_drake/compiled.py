@@ -27,6 +27,7 @@ _PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "spool_accelerat
             "cylinder_force", "cylinder_length", "moment_arm", "piston_position", "joint_torque",
             "gravity_torque", "joint_acceleration"]
 _PREDICTION = ["lumped_dynamics", "_axpy", "rk4_sample"]
+_NOT_INLINED = {"lumped_dynamics"}
 _PROPERTIES = {parameters.ValveParams: ["flow_coefficient_m3_s_sqrt_pa"],
                parameters.CylinderParams: ["area_a_m2", "area_b_m2"],
                parameters.ArmParams: []}
@@ -52,11 +53,11 @@ def _compile_namespace() -> dict:
     # The small physics functions are inlined into the model's dynamics (numba's IR inlining
     # removes the call and reference-counting overhead: 4x faster); the dynamics and the RK4
     # step stay functions of their own, or the kernel grows too large to compile quickly.
-    for module, names, inline in ((physics, _PHYSICS, "always"),
-                                  (prediction, _PREDICTION, "never")):
+    for module, names in ((physics, _PHYSICS), (prediction, _PREDICTION)):
         for name in names:
             function = getattr(module, name)
             twin = types.FunctionType(function.__code__, namespace, name, function.__defaults__)
+            inline = "never" if name in _NOT_INLINED else "always"
             namespace[name] = numba.njit(cache=True, inline=inline)(twin)
     return namespace
 
