@@ -370,3 +370,21 @@ def test_rollout_into_the_end_stop_stays_bounded(end):
     states = _model().rollout(x0, np.full(NC, u), NP)
     assert np.all(np.isfinite(states))
     assert np.max(np.abs(states[:, 0] - accurate[:, 0])) < 1e-3
+
+
+@pytest.mark.parametrize("name, x0, inputs", SENSITIVITY_CASES,
+                         ids=[c[0] for c in SENSITIVITY_CASES])
+def test_compiled_and_numpy_rollouts_agree(name, x0, inputs):
+    """Issue 4: the numba-compiled rollout and the numpy one (the same functions) agree in value
+    and sensitivity to 1e-9 relative, with a load torque and a body pitch in the model too."""
+    pytest.importorskip("numba")
+    results = []
+    for backend in ("numpy", "numba"):
+        model = PredictionModel(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, backend=backend)
+        model.tau_ext_n_m, model.body_pitch_rad = 3.0e4, -0.04
+        results.append(model.rollout_with_sensitivity(x0, inputs, NP))
+    (values_np, sens_np), (values_nb, sens_nb) = results
+    value_scale = np.max(np.abs(values_np), axis=0)
+    sens_scale = np.max(np.abs(sens_np), axis=(0, 2))
+    assert np.all(np.max(np.abs(values_nb - values_np), axis=0) <= 1e-9 * value_scale)
+    assert np.all(np.max(np.abs(sens_nb - sens_np), axis=(0, 2)) <= 1e-9 * sens_scale)
