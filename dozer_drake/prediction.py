@@ -213,3 +213,29 @@ class PredictionModel:
 def model_state(theta, theta_dot, p_a_pa, p_b_pa, x_v, x_v_dot) -> np.ndarray:
     """The prediction model's state vector from measured signals (pressures in Pa)."""
     return np.array([theta, theta_dot, p_a_pa / PA_PER_MPA, p_b_pa / PA_PER_MPA, x_v, x_v_dot])
+
+
+def substep_study(params: MachineParams, substeps=(3, 4, 6, 8, 12), sample_time_s: float = 0.04,
+                  horizon: int = 10, reference_substeps: int = 400,
+                  smoothing: ModelSmoothing = ModelSmoothing()) -> list[dict]:
+    """The prediction error of f_d against a fine integration (reference_substeps per sample),
+    over the horizon, for a few representative plans and states: what the number of substeps
+    costs in accuracy."""
+    from dozer_drake import physics
+
+    cases = []
+    for theta, u_plan in ((0.0, [0.3, 0.2, -0.1, 0.0, -0.3]), (0.05, [-0.6, -0.6, -0.4, -0.2, 0.0]),
+                          (-0.1, [0.2, 0.4, 0.6, 0.6, 0.6])):
+        p_a, p_b = physics.holding_pressures(params.arm, params.cylinder, theta, 1.0e6)
+        cases.append((model_state(theta, 0.0, p_a, p_b, 0.0, 0.0), np.array(u_plan)))
+    fine = PredictionModel(params, sample_time_s, reference_substeps, smoothing)
+    references = [fine.rollout(x0, plan, horizon) for x0, plan in cases]
+    rows = []
+    for n in substeps:
+        model = PredictionModel(params, sample_time_s, n, smoothing)
+        errors = np.array([np.abs(model.rollout(x0, plan, horizon) - ref).max(axis=0)
+                           for (x0, plan), ref in zip(cases, references, strict=True)]).max(0)
+        rows.append({"substeps": n, "theta_error_max_rad": float(errors[0]),
+                     "pressure_error_max_mpa": float(max(errors[2], errors[3])),
+                     "spool_error_max": float(errors[4])})
+    return rows
