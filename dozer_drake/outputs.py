@@ -203,7 +203,9 @@ def run_to_folder(scenario: str | Scenario, out_dir: str | Path | None = None,
     meshcat = None
     if use_meshcat:
         meshcat = visualization.start_meshcat()
-        visualization.draw_ground(meshcat, visualization.travel_x_range(scenario))
+        x_range = visualization.travel_x_range(scenario)
+        visualization.draw_ground(meshcat, x_range)
+        visualization.look_from_the_side(meshcat, x_range)
     result = simulate(scenario, meshcat, progress=progress)
     run_metrics = metrics.compute_metrics(result)
     files = list(write_run_outputs(result, out, run_metrics).values())

@@ -15,7 +15,6 @@ from pydrake.geometry import Box, Meshcat, MeshcatParams, Rgba
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram
 
-from dozer_drake.diagram import body_motion_source
 from dozer_drake.metrics import desired_world_elevation
 from dozer_drake.scenario import Scenario
 from dozer_drake.simulation import SimulationResult
@@ -39,9 +38,17 @@ def start_meshcat(port: int | None = None) -> Meshcat:
 def travel_x_range(scenario: Scenario, margin_m: float = 5.0) -> tuple[float, float]:
     """World x the machine covers over the scenario (body origin from the knots plus speed),
     widened by margin_m at both ends so that the blade (3.15 m ahead) stays above ground."""
-    source = body_motion_source(scenario)
-    xs = [source.evaluate(t, 0)[0] for t in np.linspace(0.0, scenario.duration_s, 201)]
+    motion = scenario.body_motion
+    travel = motion.speed_m_s * np.array([0.0, scenario.duration_s])
+    xs = np.concatenate([np.asarray(motion.x_m) + travel[0], np.asarray(motion.x_m) + travel[1]])
     return float(np.min(xs) - margin_m), float(np.max(xs) + margin_m)
+
+
+def look_from_the_side(meshcat: Meshcat, x_range: tuple[float, float]) -> None:
+    """Places the camera on the machine's right side, looking across the travel."""
+    x_mid = 0.5 * (x_range[0] + x_range[1])
+    meshcat.SetCameraPose(camera_in_world=[x_mid, -10.0, 2.5],
+                          target_in_world=[x_mid, 0.0, 0.5])
 
 
 def draw_ground(meshcat: Meshcat, x_range: tuple[float, float], width_m: float = 6.0,
