@@ -2,10 +2,14 @@
 
 `physics` and `prediction` functions are compiled as they are written: each is re-created over a
 namespace in which the names it calls are bound to their compiled twins, and the machine
-parameters are passed as namedtuples carrying the dataclasses' field and property names. The
-numpy backend (`PredictionModel(backend="numpy")`) remains the reference the tests compare this
-one against. Compiled code is cached on disk (numba's cache), so only the first run on a machine
-pays the compile time.
+parameters are passed as namedtuples carrying the dataclasses' field and property names.
+
+The sensitivities here are forward sensitivities in real arithmetic, propagated through every
+RK4 stage with the analytic Jacobian `prediction.lumped_jacobian` (built from the physics
+functions' `*_slope` twins). The numpy backend (`PredictionModel(backend="numpy")`) computes the
+same derivatives by complex-step differentiation instead: two independent methods, which the
+tests compare to 1e-9. Compiled code is cached on disk (numba's cache), so only the first run
+on a machine pays the compile time.
 """
 
 from __future__ import annotations
@@ -21,13 +25,15 @@ import numpy as np
 from dozer_drake import parameters, physics, prediction
 from dozer_drake.parameters import MachineParams
 
-_PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "spool_acceleration",
-            "smooth_opening", "signed_sqrt", "orifice_flow", "valve_flows", "limit_valve_flow",
-            "chamber_volumes", "chamber_pressure_rates", "stribeck_friction", "end_stop_force",
-            "cylinder_force", "cylinder_length", "moment_arm", "piston_position", "joint_torque",
-            "gravity_torque", "joint_acceleration"]
-_PREDICTION = ["lumped_dynamics", "_axpy", "rk4_sample"]
-_NOT_INLINED = {"lumped_dynamics"}
+_PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "_smooth_ramp_slope",
+            "spool_acceleration", "smooth_opening", "smooth_opening_slope", "signed_sqrt",
+            "signed_sqrt_slope", "orifice_flow", "valve_flows", "limit_valve_flow",
+            "limit_valve_flow_slope", "chamber_volumes", "chamber_pressure_rates",
+            "stribeck_friction", "stribeck_friction_slope", "end_stop_force", "cylinder_force",
+            "cylinder_length", "moment_arm", "moment_arm_slope", "piston_position",
+            "joint_torque", "gravity_torque", "joint_acceleration"]
+_PREDICTION = ["lumped_dynamics", "lumped_jacobian", "_axpy", "rk4_sample"]
+_NOT_INLINED = {"lumped_jacobian"}
 _PROPERTIES = {parameters.ValveParams: ["flow_coefficient_m3_s_sqrt_pa"],
                parameters.CylinderParams: ["area_a_m2", "area_b_m2"],
                parameters.ArmParams: []}
@@ -64,33 +70,77 @@ def _compile_namespace() -> dict:
 
 _NAMESPACE = _compile_namespace()
 _rk4_sample = _NAMESPACE["rk4_sample"]
+_lumped_jacobian = _NAMESPACE["lumped_jacobian"]
 
 
 @numba.njit(cache=True)
-def _rollout_directions(constants, x0, inputs, horizon, step, substeps, tau_ext, pitch, out):
-    """out[j, k] = x_{k+1} of the rollout with u_j perturbed by i * COMPLEX_STEP.
+def _shift(sens, a, k_sens, out):
+    """out = sens + a k_sens, without allocating."""
+    for i in range(sens.shape[0]):
+        for j in range(sens.shape[1]):
+            out[i, j] = sens[i, j] + a * k_sens[i, j]
 
-    Before sample j the perturbation has no effect, so direction j starts from direction 0's
-    (real) state there instead of repeating those samples."""
+
+@numba.njit(cache=True)
+def _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k_sens):
+    """One RK4 stage: the rates at x and their sensitivities k_sens = A sens + B e_index."""
+    rates = _lumped_jacobian(constants, x[0], x[1], x[2], x[3], x[4], x[5], u, tau_ext, pitch,
+                             jac)
+    nc = sens.shape[1]
+    for i in range(6):
+        for j in range(nc):
+            total = 0.0
+            for m in range(6):
+                total += jac[i, m] * sens[m, j]
+            k_sens[i, j] = total
+        k_sens[i, index] += jac[i, 6]
+    return rates
+
+
+@numba.njit(cache=True)
+def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pitch, states,
+                     sens_out, work):
+    """RK4 rollout with forward sensitivities d x / d u_j propagated stage by stage through the
+    analytic Jacobian (`prediction.lumped_jacobian`): real arithmetic, no allocation.
+    work holds scratch arrays: jac (6 x 7) then sens, s_stage, k1..k4 (6 x nc each)."""
     nc = inputs.shape[0]
-    for j in range(nc):
-        if j == 0:
-            x = (x0[0] + 0j, x0[1] + 0j, x0[2] + 0j, x0[3] + 0j, x0[4] + 0j, x0[5] + 0j)
-        else:
-            for k in range(min(j, horizon)):
-                for i in range(6):
-                    out[j, k, i] = out[0, k, i].real
-            if j >= horizon:
-                continue
-            x = (out[0, j - 1, 0].real + 0j, out[0, j - 1, 1].real + 0j,
-                 out[0, j - 1, 2].real + 0j, out[0, j - 1, 3].real + 0j,
-                 out[0, j - 1, 4].real + 0j, out[0, j - 1, 5].real + 0j)
-        for k in range(j, horizon):
-            index = min(k, nc - 1)
-            u = inputs[index] + (1j * 1.0e-30 if index == j else 0j)
-            x = _rk4_sample(constants, x, u, tau_ext, pitch, step, substeps)
+    jac = work[0, :, :7]
+    sens, s_stage = work[1, :, :nc], work[2, :, :nc]
+    k1, k2, k3, k4 = work[3, :, :nc], work[4, :, :nc], work[5, :, :nc], work[6, :, :nc]
+    sens[:, :] = 0.0
+    x = (x0[0], x0[1], x0[2], x0[3], x0[4], x0[5])
+    h = step
+    for k in range(horizon):
+        index = min(k, nc - 1)
+        u = inputs[index]
+        for _ in range(substeps):
+            f1 = _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k1)
+            _shift(sens, 0.5 * h, k1, s_stage)
+            x2 = (x[0] + 0.5 * h * f1[0], x[1] + 0.5 * h * f1[1], x[2] + 0.5 * h * f1[2],
+                  x[3] + 0.5 * h * f1[3], x[4] + 0.5 * h * f1[4], x[5] + 0.5 * h * f1[5])
+            f2 = _stage(constants, x2, u, tau_ext, pitch, s_stage, index, jac, k2)
+            _shift(sens, 0.5 * h, k2, s_stage)
+            x3 = (x[0] + 0.5 * h * f2[0], x[1] + 0.5 * h * f2[1], x[2] + 0.5 * h * f2[2],
+                  x[3] + 0.5 * h * f2[3], x[4] + 0.5 * h * f2[4], x[5] + 0.5 * h * f2[5])
+            f3 = _stage(constants, x3, u, tau_ext, pitch, s_stage, index, jac, k3)
+            _shift(sens, h, k3, s_stage)
+            x4 = (x[0] + h * f3[0], x[1] + h * f3[1], x[2] + h * f3[2], x[3] + h * f3[3],
+                  x[4] + h * f3[4], x[5] + h * f3[5])
+            f4 = _stage(constants, x4, u, tau_ext, pitch, s_stage, index, jac, k4)
+            x = (x[0] + h / 6.0 * (f1[0] + 2.0 * f2[0] + 2.0 * f3[0] + f4[0]),
+                 x[1] + h / 6.0 * (f1[1] + 2.0 * f2[1] + 2.0 * f3[1] + f4[1]),
+                 x[2] + h / 6.0 * (f1[2] + 2.0 * f2[2] + 2.0 * f3[2] + f4[2]),
+                 x[3] + h / 6.0 * (f1[3] + 2.0 * f2[3] + 2.0 * f3[3] + f4[3]),
+                 x[4] + h / 6.0 * (f1[4] + 2.0 * f2[4] + 2.0 * f3[4] + f4[4]),
+                 x[5] + h / 6.0 * (f1[5] + 2.0 * f2[5] + 2.0 * f3[5] + f4[5]))
             for i in range(6):
-                out[j, k, i] = x[i]
+                for j in range(nc):
+                    sens[i, j] += h / 6.0 * (k1[i, j] + 2.0 * k2[i, j] + 2.0 * k3[i, j]
+                                             + k4[i, j])
+        for i in range(6):
+            states[k, i] = x[i]
+            for j in range(nc):
+                sens_out[k, i, j] = sens[i, j]
 
 
 class CompiledRollout:
@@ -100,16 +150,17 @@ class CompiledRollout:
         self._constants = prediction.model_constants(
             params, smoothing, as_namedtuple(params.valve), as_namedtuple(params.cylinder),
             as_namedtuple(params.arm))
-        self._out = None
+        self._buffers = None
         # Compile (or load from the disk cache) now, not inside the first timed solve.
         self.rollout_with_sensitivity(np.zeros(6), np.zeros(2), 1, 1e-3, 1, 0.0, 0.0)
 
     def rollout_with_sensitivity(self, x0, inputs, horizon, step, substeps, tau_ext, pitch):
         nc = inputs.size
-        if self._out is None or self._out.shape != (nc, horizon, 6):
-            self._out = np.empty((nc, horizon, 6), dtype=complex)
-        _rollout_directions(self._constants, x0, inputs, horizon, step, substeps,
-                            float(tau_ext), float(pitch), self._out)
-        values = self._out[0].real.copy()
-        sensitivity = np.moveaxis(self._out.imag / prediction.COMPLEX_STEP, 0, -1)
-        return values, sensitivity
+        if self._buffers is None or self._buffers[1].shape != (horizon, 6, nc):
+            self._buffers = (np.empty((horizon, 6)), np.empty((horizon, 6, nc)),
+                             np.empty((7, 6, max(nc, 7))))
+        states, sensitivity, work = self._buffers
+        _rollout_forward(self._constants, np.ascontiguousarray(x0, dtype=float),
+                         np.ascontiguousarray(inputs, dtype=float), horizon, step, substeps,
+                         float(tau_ext), float(pitch), states, sensitivity, work)
+        return states.copy(), sensitivity.copy()

@@ -6,7 +6,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import (
     IpoptSolver,
     MathematicalProgram,
@@ -141,8 +141,7 @@ class NmpcProblem:
             return self.trajectory(self.inputs_from(z))[0]
         values, d_z = ExtractValue(z).ravel(), ExtractGradient(z)
         theta, sens = self.trajectory(self.inputs_from(values))
-        jac = (sens @ self.transform) @ d_z
-        return np.array([AutoDiffXd(theta[i], jac[i]) for i in range(theta.size)])
+        return InitializeAutoDiff(theta, (sens @ self.transform) @ d_z)[:, 0]
 
     def make_program(self):
         """The program in the preconditioned variables z; returns it, z and the input box

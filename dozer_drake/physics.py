@@ -57,6 +57,11 @@ def _smooth_ramp(a, width):
     return 0.5 * (a + np.sqrt(a * a + width * width))
 
 
+def _smooth_ramp_slope(a, width):
+    """d/da of `_smooth_ramp`."""
+    return 0.5 * (1.0 + a / np.sqrt(a * a + width * width))
+
+
 # ---------------------------------------------------------------------------------------------
 # Valve: eq. (4) and Fig. 3.
 
@@ -98,6 +103,14 @@ def smooth_opening(knots, slope_changes, s, smoothing):
     return total
 
 
+def smooth_opening_slope(knots, slope_changes, s, smoothing):
+    """d/ds of `smooth_opening`."""
+    total = 0.0 * s
+    for i in range(knots.shape[0]):
+        total = total + slope_changes[i] * _smooth_ramp_slope(s - knots[i], smoothing)
+    return total
+
+
 def path_openings(valve: ValveParams, x_v, smoothing=0.0):
     """Openings [eps_PA, eps_PB, eps_AT, eps_BT] of the four flow paths at spool position x_v.
 
@@ -126,6 +139,13 @@ def signed_sqrt(dp, transition_pa=0.0):
     if transition_pa == 0.0:
         return np.sign(dp.real) * np.sqrt(np.abs(dp))
     return dp / np.sqrt(np.sqrt(dp * dp + transition_pa * transition_pa))
+
+
+def signed_sqrt_slope(dp, transition_pa):
+    """d/d(dp) of `signed_sqrt` with a laminar transition (> 0):
+    (dp^2 / 2 + p_t^2) (dp^2 + p_t^2)^(-5/4)."""
+    r2 = dp * dp + transition_pa * transition_pa
+    return (0.5 * dp * dp + transition_pa * transition_pa) / (r2 * np.sqrt(np.sqrt(r2)))
 
 
 def orifice_flow(flow_coefficient, opening, dp, transition_pa=0.0):
@@ -162,6 +182,14 @@ def limit_valve_flow(cylinder: CylinderParams, p, smoothing_pa=0.0):
         relief = _smooth_ramp(above_relief, smoothing_pa)
     return (cylinder.makeup_conductance_m3_s_pa * makeup
             - cylinder.relief_conductance_m3_s_pa * relief)
+
+
+def limit_valve_flow_slope(cylinder: CylinderParams, p, smoothing_pa):
+    """d/dp of `limit_valve_flow` with smoothing_pa > 0."""
+    return (-cylinder.makeup_conductance_m3_s_pa
+            * _smooth_ramp_slope(cylinder.return_pressure_pa - p, smoothing_pa)
+            - cylinder.relief_conductance_m3_s_pa
+            * _smooth_ramp_slope(p - cylinder.relief_pressure_pa, smoothing_pa))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -211,6 +239,19 @@ def stribeck_friction(cylinder: CylinderParams, x_dot, regularization_m_s=None):
     return direction * stribeck + c.viscous_friction_n_s_m * x_dot
 
 
+def stribeck_friction_slope(cylinder: CylinderParams, x_dot, regularization_m_s):
+    """d/d(x_dot) of `stribeck_friction` with a regularization > 0."""
+    c = cylinder
+    direction = np.tanh(x_dot / regularization_m_s)
+    ratio = x_dot / c.stribeck_velocity_m_s
+    decay = np.exp(-ratio * ratio)
+    stribeck = c.coulomb_friction_n + (c.static_friction_n - c.coulomb_friction_n) * decay
+    return ((1.0 - direction * direction) / regularization_m_s * stribeck
+            - direction * (c.static_friction_n - c.coulomb_friction_n) * decay * 2.0 * ratio
+            / c.stribeck_velocity_m_s
+            + c.viscous_friction_n_s_m)
+
+
 def end_stop_force(cylinder: CylinderParams, x, x_dot):
     """Force of the mechanical end stops on the piston (N, positive extends): zero inside the
     stroke, a stiff one-sided spring-damper beyond either end."""
@@ -251,6 +292,14 @@ def moment_arm(arm: ArmParams, theta1):
     """
     gamma = arm.beta1_rad - theta1
     return -arm.l11_m * arm.l12_m * np.sin(gamma) / cylinder_length(arm, theta1)
+
+
+def moment_arm_slope(arm: ArmParams, theta1):
+    """d J / d theta1 (m/rad^2) of `moment_arm`: L11 L12 (cos(gamma) z + sin(gamma) J) / z^2."""
+    gamma = arm.beta1_rad - theta1
+    z = cylinder_length(arm, theta1)
+    j = -arm.l11_m * arm.l12_m * np.sin(gamma) / z
+    return arm.l11_m * arm.l12_m * (np.cos(gamma) * z + np.sin(gamma) * j) / (z * z)
 
 
 def piston_position(arm: ArmParams, cylinder: CylinderParams, theta1):

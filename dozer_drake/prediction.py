@@ -45,14 +45,23 @@ from dozer_drake.parameters import MachineParams
 # Imported by name so that `dozer_drake.compiled` can hand numba the compiled twins.
 from dozer_drake.physics import (
     chamber_pressure_rates,
+    chamber_volumes,
     cylinder_force,
+    gravity_torque,
     joint_acceleration,
     joint_torque,
+    limit_valve_flow,
+    limit_valve_flow_slope,
     moment_arm,
+    moment_arm_slope,
     opening_corners,
     piston_position,
+    signed_sqrt,
+    signed_sqrt_slope,
     smooth_opening,
+    smooth_opening_slope,
     spool_acceleration,
+    stribeck_friction_slope,
     valve_flows,
 )
 
@@ -111,6 +120,80 @@ def lumped_dynamics(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_
     theta_ddot = joint_acceleration(arm, tau, theta, tau_ext, pitch)
     x_v_ddot = spool_acceleration(valve, x_v, x_v_dot, u)
     return (theta_dot, theta_ddot, dp_a / PA_PER_MPA, dp_b / PA_PER_MPA, x_v_dot, x_v_ddot)
+
+
+def lumped_jacobian(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_ext, pitch,
+                    jac):
+    """The partial derivatives of `lumped_dynamics` (chain rule through the physics functions'
+    `*_slope` twins): jac[i, j] = d f_i / d x_j for the six states and jac[i, 6] = d f_i / d u.
+    The values themselves come from `lumped_dynamics`, which is returned."""
+    rates = lumped_dynamics(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_ext,
+                            pitch)
+    valve, cyl, arm = c.valve, c.cylinder, c.arm
+    p_a, p_b = p_a_mpa * PA_PER_MPA, p_b_mpa * PA_PER_MPA
+    w = c.opening_smoothing
+    e_pa = smooth_opening(c.knots_pa, c.changes_pa, x_v, w)
+    e_pb = smooth_opening(c.knots_pb, c.changes_pb, -x_v, w)
+    e_at = smooth_opening(c.knots_at, c.changes_at, -x_v, w)
+    e_bt = smooth_opening(c.knots_bt, c.changes_bt, x_v, w)
+    de_pa = smooth_opening_slope(c.knots_pa, c.changes_pa, x_v, w)  # d/dx_v
+    de_pb = -smooth_opening_slope(c.knots_pb, c.changes_pb, -x_v, w)
+    de_at = -smooth_opening_slope(c.knots_at, c.changes_at, -x_v, w)
+    de_bt = smooth_opening_slope(c.knots_bt, c.changes_bt, x_v, w)
+    kv, pt = valve.flow_coefficient_m3_s_sqrt_pa, valve.laminar_transition_pa
+    ps, pr = cyl.supply_pressure_pa, cyl.return_pressure_pa
+    v1, v2 = signed_sqrt(ps - p_a, pt), signed_sqrt(p_a - pr, pt)
+    v3, v4 = signed_sqrt(ps - p_b, pt), signed_sqrt(p_b - pr, pt)
+    g1, g2 = signed_sqrt_slope(ps - p_a, pt), signed_sqrt_slope(p_a - pr, pt)
+    g3, g4 = signed_sqrt_slope(ps - p_b, pt), signed_sqrt_slope(p_b - pr, pt)
+    q_a, q_b = kv * (e_pa * v1 - e_at * v2), kv * (e_pb * v3 - e_bt * v4)
+    dqa_dpa, dqa_dxv = -kv * (e_pa * g1 + e_at * g2), kv * (de_pa * v1 - de_at * v2)
+    dqb_dpb, dqb_dxv = -kv * (e_pb * g3 + e_bt * g4), kv * (de_pb * v3 - de_bt * v4)
+
+    j = moment_arm(arm, theta)
+    dj = moment_arm_slope(arm, theta)
+    piston = piston_position(arm, cyl, theta)
+    piston_dot = j * theta_dot
+    inside = 1.0 * ((piston > 0.0) & (piston < cyl.stroke_m))
+    v_a, v_b = chamber_volumes(cyl, piston)
+    n, beta = cyl.count, cyl.bulk_modulus_pa
+    ls = c.limit_valve_smoothing_pa
+    bracket_a = q_a / n + limit_valve_flow(cyl, p_a, ls) - cyl.area_a_m2 * piston_dot
+    bracket_b = q_b / n + limit_valve_flow(cyl, p_b, ls) + cyl.area_b_m2 * piston_dot
+    dp_a, dp_b = beta / v_a * bracket_a, beta / v_b * bracket_b
+    keep_a = 1.0 - (p_a <= 0.0) * (dp_a < 0.0)  # the cavitation clamp of chamber_pressure_rates
+    keep_b = 1.0 - (p_b <= 0.0) * (dp_b < 0.0)
+    ka, kb = keep_a * beta / v_a / PA_PER_MPA, keep_b * beta / v_b / PA_PER_MPA
+    jac[:, :] = 0.0
+    jac[0, 1] = 1.0
+    jac[2, 0] = ka * (-cyl.area_a_m2 * inside * j / v_a * bracket_a
+                      - cyl.area_a_m2 * dj * theta_dot)
+    jac[2, 1] = -ka * cyl.area_a_m2 * j
+    jac[2, 2] = ka * (dqa_dpa / n + limit_valve_flow_slope(cyl, p_a, ls)) * PA_PER_MPA
+    jac[2, 4] = ka * dqa_dxv / n
+    jac[3, 0] = kb * (cyl.area_b_m2 * inside * j / v_b * bracket_b
+                      + cyl.area_b_m2 * dj * theta_dot)
+    jac[3, 1] = kb * cyl.area_b_m2 * j
+    jac[3, 3] = kb * (dqb_dpb / n + limit_valve_flow_slope(cyl, p_b, ls)) * PA_PER_MPA
+    jac[3, 4] = kb * dqb_dxv / n
+
+    force = cylinder_force(cyl, p_a, p_b, piston, piston_dot, c.friction_velocity_m_s)
+    outside = 1.0 - inside
+    df_dx = -cyl.end_stop_stiffness_n_m * outside
+    df_dxdot = (-stribeck_friction_slope(cyl, piston_dot, c.friction_velocity_m_s)
+                - cyl.end_stop_damping_n_s_m * outside)
+    df_dtheta = df_dx * j + df_dxdot * dj * theta_dot
+    inertia = arm.inertia_about_joint_kg_m2
+    dgravity = -gravity_torque(arm, theta, pitch) * np.tan(theta + pitch)  # m g d sin(.)
+    jac[1, 0] = (n * (dj * force + j * df_dtheta) + dgravity) / inertia
+    jac[1, 1] = n * j * df_dxdot * j / inertia
+    jac[1, 2] = n * j * cyl.area_a_m2 * PA_PER_MPA / inertia
+    jac[1, 3] = -n * j * cyl.area_b_m2 * PA_PER_MPA / inertia
+
+    wn, xi = valve.natural_frequency_rad_s, valve.damping_ratio
+    jac[4, 5] = 1.0
+    jac[5, 4], jac[5, 5], jac[5, 6] = -wn * wn, -2.0 * xi * wn, wn * wn
+    return rates
 
 
 def _axpy(x, a, k):
