@@ -314,3 +314,48 @@ def test_joint_torque_sums_cylinders():
     theta, force = 0.05, -4.0e4
     assert physics.joint_torque(ARM, CYL, theta, force) == pytest.approx(
         2 * physics.moment_arm(ARM, theta) * force, rel=1e-14)
+
+
+# --- The *_slope twins used by the compiled prediction model's forward sensitivities --------
+
+COMPLEX_H = 1e-30
+
+
+@pytest.mark.parametrize("s", [-0.1, 0.0, 0.05, 0.15, 0.2, 0.6, 1.0, 1.05])
+def test_smooth_opening_slope_is_its_derivative(s):
+    knots, changes = physics.opening_corners(ValveParams().table_pa)
+    complex_step = physics.smooth_opening(knots, changes, s + 1j * COMPLEX_H, 0.01).imag / COMPLEX_H
+    central = (physics.smooth_opening(knots, changes, s + 1e-7, 0.01)
+               - physics.smooth_opening(knots, changes, s - 1e-7, 0.01)) / 2e-7
+    assert physics.smooth_opening_slope(knots, changes, s, 0.01) == pytest.approx(
+        complex_step, rel=1e-12, abs=1e-14)
+    assert complex_step == pytest.approx(central, rel=1e-6, abs=1e-8)
+
+
+@pytest.mark.parametrize("dp", [-5e6, -2e5, -1e3, 0.0, 4e4, 1e6, 1.8e7])
+def test_signed_sqrt_slope_is_its_derivative(dp):
+    step = 1e-3 * max(abs(dp), 1e5)
+    central = (physics.signed_sqrt(dp + step, 1e5) - physics.signed_sqrt(dp - step, 1e5)) / (
+        2 * step)
+    assert physics.signed_sqrt_slope(dp, 1e5) == pytest.approx(central, rel=1e-5)
+
+
+@pytest.mark.parametrize("p", [0.05e6, 0.29e6, 0.31e6, 5e6, 24.9e6, 25.1e6, 27e6])
+def test_limit_valve_flow_slope_is_its_derivative(p):
+    central = (physics.limit_valve_flow(CYL, p + 10.0, 5e4)
+               - physics.limit_valve_flow(CYL, p - 10.0, 5e4)) / 20.0
+    assert physics.limit_valve_flow_slope(CYL, p, 5e4) == pytest.approx(central, rel=1e-6,
+                                                                        abs=1e-16)
+
+
+@pytest.mark.parametrize("v", [-0.3, -0.02, -1e-3, 0.0, 2e-3, 0.01, 0.05, 0.4])
+def test_stribeck_friction_slope_is_its_derivative(v):
+    central = (physics.stribeck_friction(CYL, v + 1e-7, 0.005)
+               - physics.stribeck_friction(CYL, v - 1e-7, 0.005)) / 2e-7
+    assert physics.stribeck_friction_slope(CYL, v, 0.005) == pytest.approx(central, rel=1e-6)
+
+
+@pytest.mark.parametrize("theta", [-0.2, -0.05, 0.0, 0.15, 0.3])
+def test_moment_arm_slope_is_its_derivative(theta):
+    central = (physics.moment_arm(ARM, theta + 1e-6) - physics.moment_arm(ARM, theta - 1e-6)) / 2e-6
+    assert physics.moment_arm_slope(ARM, theta) == pytest.approx(central, rel=1e-7)

@@ -388,3 +388,25 @@ def test_compiled_and_numpy_rollouts_agree(name, x0, inputs):
     sens_scale = np.max(np.abs(sens_np), axis=(0, 2))
     assert np.all(np.max(np.abs(values_nb - values_np), axis=0) <= 1e-9 * value_scale)
     assert np.all(np.max(np.abs(sens_nb - sens_np), axis=(0, 2)) <= 1e-9 * sens_scale)
+
+
+@pytest.mark.parametrize("name, x0, inputs", SENSITIVITY_CASES,
+                         ids=[c[0] for c in SENSITIVITY_CASES])
+def test_lumped_jacobian_equals_the_complex_step_jacobian(name, x0, inputs):
+    """The analytic Jacobian the compiled sensitivities use, against the complex-step
+    derivative of lumped_dynamics itself (an independent method), with load and pitch."""
+    from dozer_drake.prediction import lumped_dynamics, lumped_jacobian
+
+    constants = _model().constants
+    u, tau, pitch = float(inputs[0]), 2.0e4, -0.03
+    jac = np.zeros((6, 7))
+    rates = lumped_jacobian(constants, *x0, u, tau, pitch, jac)
+    np.testing.assert_allclose(rates, lumped_dynamics(constants, *x0, u, tau, pitch), rtol=1e-14)
+    expected = np.zeros((6, 7))
+    for j in range(7):
+        point = np.array([*x0, u], dtype=complex)
+        point[j] += 1e-30j
+        expected[:, j] = np.array(lumped_dynamics(constants, *point[:6], point[6], tau,
+                                                  pitch)).imag / 1e-30
+    scale = np.max(np.abs(expected), axis=1, keepdims=True)
+    assert np.all(np.abs(jac - expected) <= 1e-12 * scale + 1e-300)
