@@ -15,9 +15,11 @@ on a machine pays the compile time.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import sys
 import types
 from collections import namedtuple
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -39,14 +41,46 @@ _PROPERTIES = {parameters.ValveParams: ["flow_coefficient_m3_s_sqrt_pa"],
                parameters.ArmParams: []}
 
 
+def _numeric_fields(cls) -> list[str]:
+    """A parameter dataclass's numeric fields (from its defaults) and derived properties."""
+    defaults = cls()
+    names = [f.name for f in dataclasses.fields(cls)
+             if isinstance(getattr(defaults, f.name), (int, float))]
+    return names + _PROPERTIES[cls]
+
+
+# One namedtuple type per parameter class, defined at import under a stable module-level name:
+# numba keys its disk cache on the argument types, so they must be the same in every process.
+ValveValues = namedtuple("ValveValues", _numeric_fields(parameters.ValveParams))
+CylinderValues = namedtuple("CylinderValues", _numeric_fields(parameters.CylinderParams))
+ArmValues = namedtuple("ArmValues", _numeric_fields(parameters.ArmParams))
+_VALUES = {parameters.ValveParams: ValveValues, parameters.CylinderParams: CylinderValues,
+           parameters.ArmParams: ArmValues}
+
+
 def as_namedtuple(params):
-    """A dataclass's numeric fields and derived properties as a namedtuple of floats/ints."""
-    values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)
-              if isinstance(getattr(params, f.name), (int, float))}
-    for name in _PROPERTIES[type(params)]:
-        values[name] = getattr(params, name)
-    cls = namedtuple(type(params).__name__ + "Values", list(values))
-    return cls(**values)
+    """A parameter dataclass's numeric fields and derived properties as a namedtuple."""
+    cls = _VALUES[type(params)]
+    return cls(**{name: getattr(params, name) for name in cls._fields})
+
+
+def _drop_stale_cache() -> None:
+    """numba's disk cache does not notice a change in a function's callees, so a kernel cached
+    before an edit of physics.py would silently run the old equations. The cache is dropped
+    whenever any source it was compiled from changes (a digest kept beside it)."""
+    sources = [physics.__file__, prediction.__file__, parameters.__file__, __file__]
+    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in sources)).hexdigest()
+    folder = Path(__file__).parent / "__pycache__"
+    stamp = folder / "numba_sources.sha256"
+    try:
+        if stamp.is_file() and stamp.read_text() == digest:
+            return
+        for stale in list(folder.glob("*.nbi")) + list(folder.glob("*.nbc")):
+            stale.unlink()
+        folder.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:  # a read-only install: numba falls back to its own cache location
+        pass
 
 
 def _compile_namespace() -> dict:
@@ -68,6 +102,7 @@ def _compile_namespace() -> dict:
     return namespace
 
 
+_drop_stale_cache()
 _NAMESPACE = _compile_namespace()
 _rk4_sample = _NAMESPACE["rk4_sample"]
 _lumped_jacobian = _NAMESPACE["lumped_jacobian"]
