@@ -329,7 +329,6 @@ class Scenario:
                  "a pressure whose holding rod-side pressure lies in [return_pressure_pa, "
                  f"relief_pressure_pa) (it needs p_b = {p_b:.4g} Pa)", self.initial_pressure_a_pa)
 
-
     def theta1_on_reference(self) -> float:
         """Joint 1 angle that puts the edge on its reference at t = 0, body at its t = 0 pose."""
         from dozer_drake.body_motion import body_pose_trajectory
