@@ -111,6 +111,17 @@ def smooth_opening_slope(knots, slope_changes, s, smoothing):
     return total
 
 
+def smooth_opening_and_slope(knots, slope_changes, s, smoothing):
+    """`smooth_opening` and `smooth_opening_slope` together, sharing each corner's root."""
+    value, slope = 0.0 * s, 0.0 * s
+    for i in range(knots.shape[0]):
+        a = s - knots[i]
+        root = np.sqrt(a * a + smoothing * smoothing)
+        value = value + slope_changes[i] * 0.5 * (a + root)
+        slope = slope + slope_changes[i] * 0.5 * (1.0 + a / root)
+    return value, slope
+
+
 def path_openings(valve: ValveParams, x_v, smoothing=0.0):
     """Openings [eps_PA, eps_PB, eps_AT, eps_BT] of the four flow paths at spool position x_v.
 

@@ -59,7 +59,7 @@ from dozer_drake.physics import (
     signed_sqrt,
     signed_sqrt_slope,
     smooth_opening,
-    smooth_opening_slope,
+    smooth_opening_and_slope,
     spool_acceleration,
     stribeck_friction_slope,
     valve_flows,
@@ -132,14 +132,11 @@ def lumped_jacobian(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_
     valve, cyl, arm = c.valve, c.cylinder, c.arm
     p_a, p_b = p_a_mpa * PA_PER_MPA, p_b_mpa * PA_PER_MPA
     w = c.opening_smoothing
-    e_pa = smooth_opening(c.knots_pa, c.changes_pa, x_v, w)
-    e_pb = smooth_opening(c.knots_pb, c.changes_pb, -x_v, w)
-    e_at = smooth_opening(c.knots_at, c.changes_at, -x_v, w)
-    e_bt = smooth_opening(c.knots_bt, c.changes_bt, x_v, w)
-    de_pa = smooth_opening_slope(c.knots_pa, c.changes_pa, x_v, w)  # d/dx_v
-    de_pb = -smooth_opening_slope(c.knots_pb, c.changes_pb, -x_v, w)
-    de_at = -smooth_opening_slope(c.knots_at, c.changes_at, -x_v, w)
-    de_bt = smooth_opening_slope(c.knots_bt, c.changes_bt, x_v, w)
+    e_pa, de_pa = smooth_opening_and_slope(c.knots_pa, c.changes_pa, x_v, w)  # de: d/dx_v
+    e_pb, de_pb = smooth_opening_and_slope(c.knots_pb, c.changes_pb, -x_v, w)
+    e_at, de_at = smooth_opening_and_slope(c.knots_at, c.changes_at, -x_v, w)
+    e_bt, de_bt = smooth_opening_and_slope(c.knots_bt, c.changes_bt, x_v, w)
+    de_pb, de_at = -de_pb, -de_at
     kv, pt = valve.flow_coefficient_m3_s_sqrt_pa, valve.laminar_transition_pa
     ps, pr = cyl.supply_pressure_pa, cyl.return_pressure_pa
     v1, v2 = signed_sqrt(ps - p_a, pt), signed_sqrt(p_a - pr, pt)
