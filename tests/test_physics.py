@@ -359,3 +359,13 @@ def test_stribeck_friction_slope_is_its_derivative(v):
 def test_moment_arm_slope_is_its_derivative(theta):
     central = (physics.moment_arm(ARM, theta + 1e-6) - physics.moment_arm(ARM, theta - 1e-6)) / 2e-6
     assert physics.moment_arm_slope(ARM, theta) == pytest.approx(central, rel=1e-7)
+
+
+@pytest.mark.parametrize("s", [-0.2, 0.0, 0.1, 0.15, 0.42, 1.0])
+def test_smooth_opening_and_slope_equal_the_separate_functions(s):
+    knots, changes = physics.opening_corners(ValveParams().table_bt)
+    value, slope = physics.smooth_opening_and_slope(knots, changes, s, 0.01)
+    assert value == pytest.approx(physics.smooth_opening(knots, changes, s, 0.01), rel=1e-14,
+                                  abs=1e-16)
+    assert slope == pytest.approx(physics.smooth_opening_slope(knots, changes, s, 0.01),
+                                  rel=1e-14, abs=1e-16)
