@@ -56,7 +56,7 @@ DEFAULT_CONFIGS = ("drake-snopt", "drake-ipopt", "casadi-ipopt")
 BASELINE = "drake-snopt"
 
 STAT_KEYS = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
-             "iterations_mean", "failures", "setup_s", "wall_s", "realtime_factor",
+             "iterations_mean", "failures", "inexact", "setup_s", "wall_s", "realtime_factor",
              "world_error_max_m", "world_error_rms_m", "edge_dz_vs_snopt_max_m")
 
 
@@ -122,6 +122,7 @@ def run_statistics(result, setup_s: float) -> dict:
         "solve_ms_max": float(np.max(wall_ms)),
         "iterations_mean": float(np.mean(log.array("cost_evaluations"))),
         "failures": int(log.failures),
+        "inexact": int(log.inexact),
         "setup_s": float(setup_s),
         "wall_s": float(wall),
         "realtime_factor": result.scenario.duration_s / wall if wall > 0 else float("inf"),
@@ -216,6 +217,7 @@ def benchmark(scenarios: Sequence[str], configs: Sequence[str], repeats: int = 1
             row.update({key: _median([run[key] for run in runs[config]]) for key in STAT_KEYS})
             row["solves"] = int(row["solves"])
             row["failures"] = int(row["failures"])
+            row["inexact"] = int(row["inexact"])
             row["per_run"] = runs[config]
             row["machine"] = machine
             rows.append(row)
@@ -233,7 +235,7 @@ def _um(value):
 def format_table(rows: list[dict]) -> str:
     """The rows as a fixed-width table (times in ms, errors in mm, edge differences in um)."""
     header = (f"{'scenario':<11} {'config':<18} {'solves':>6} {'med ms':>8} {'p95 ms':>8} "
-              f"{'p99 ms':>8} {'max ms':>8} {'it/sol':>7} {'fail':>4} {'setup s':>7} "
+              f"{'p99 ms':>8} {'max ms':>8} {'it/sol':>7} {'fail':>4} {'inex':>4} {'setup s':>7} "
               f"{'wall s':>7} {'RTF':>6} {'err max mm':>10} {'err rms mm':>10} "
               f"{'dz vs snopt um':>14}")
     lines = [header, "-" * len(header)]
@@ -242,6 +244,7 @@ def format_table(rows: list[dict]) -> str:
             f"{r['scenario']:<11} {r['config']:<18} {r['solves']:>6d} "
             f"{r['solve_ms_median']:>8.2f} {r['solve_ms_p95']:>8.2f} {r['solve_ms_p99']:>8.2f} "
             f"{r['solve_ms_max']:>8.2f} {r['iterations_mean']:>7.1f} {r['failures']:>4d} "
+            f"{r['inexact']:>4d} "
             f"{r['setup_s']:>7.2f} {r['wall_s']:>7.2f} {r['realtime_factor']:>6.3f} "
             f"{_mm(r['world_error_max_m']):>10} {_mm(r['world_error_rms_m']):>10} "
             f"{_um(r['edge_dz_vs_snopt_max_m']):>14}")

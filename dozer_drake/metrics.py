@@ -32,6 +32,8 @@ METRIC_NOTES = {
     "iterations_mean": "SNOPT reports no iteration count: this is cost_evaluations_mean, the "
                        "mean number of prediction-model rollouts (cost and gradient at distinct "
                        "points, the preconditioner's one included) per solve",
+    "solver_inexact": "solves stopped by the iteration limit whose feasible, improved plan was "
+                      "applied",
     "solver_failures": "solves whose result was not used (solver failure, non-finite "
                        "solution or exception): the shifted previous plan was applied",
     "realtime_factor": "simulated s per wall s (> 1: faster than real time)",
@@ -105,7 +107,7 @@ def solve_metrics(result: SimulationResult) -> dict:
     """NMPC solve statistics; every value None for the test law (or a run without solves)."""
     keys = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_max", "solve_ms_mean",
             "iterations_mean", "cost_evaluations_mean", "cost_evaluations_max",
-            "solver_failures", "solver_statuses")
+            "solver_failures", "solver_inexact", "solver_statuses")
     log = result.solve_log
     if log is None or not log.records:
         return dict.fromkeys(keys)
@@ -124,6 +126,7 @@ def solve_metrics(result: SimulationResult) -> dict:
         "cost_evaluations_mean": float(np.mean(evaluations)),
         "cost_evaluations_max": int(np.max(evaluations)),
         "solver_failures": int(log.failures),
+        "solver_inexact": int(log.inexact),
         "solver_statuses": dict(sorted(statuses.items())),
     }
 

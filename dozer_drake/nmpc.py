@@ -30,6 +30,10 @@ class SolveRecord:
     cost: float
     command: float
     fallback: bool
+    """The solve's result was not used: the shifted previous plan was applied."""
+    inexact: bool = False
+    """The solver stopped at its iteration limit with a finite plan better than the warm start,
+    and that plan was applied (real-time practice: a better plan now beats none)."""
 
 
 @dataclass
@@ -39,6 +43,10 @@ class SolveLog:
     @property
     def failures(self) -> int:
         return sum(r.fallback for r in self.records)
+
+    @property
+    def inexact(self) -> int:
+        return sum(r.inexact for r in self.records)
 
     def array(self, name: str) -> np.ndarray:
         return np.array([getattr(r, name) for r in self.records], dtype=float)
@@ -187,9 +195,11 @@ class NmpcController(LeafSystem):
     """Periodic NMPC at Ts with a zero-order-hold output.
 
     At every t_k = k Ts it solves eqs. (13)-(15) from the measured state, warm-started from the
-    previous plan shifted by one sample, and holds u_0 until t_{k+1}. A failed solve, a
-    non-finite solution or a non-finite measurement applies the shifted previous plan instead
-    and counts as a fallback in `solve_log`; a NaN never reaches the output.
+    previous plan shifted by one sample, and holds u_0 until t_{k+1}. A solve stopped by its
+    iteration limit applies its plan if that is feasible and cheaper than the warm start (an
+    "inexact" solve); any other failed solve, a non-finite solution or a non-finite measurement
+    applies the shifted previous plan instead and counts as a fallback in `solve_log`; a NaN
+    never reaches the output.
 
     Input ports:
       state: measured [theta1 (rad), theta1_dot (rad/s), p_a (Pa), p_b (Pa), x_v, x_v_dot (1/s)]
@@ -236,6 +246,7 @@ class NmpcController(LeafSystem):
         start = time.perf_counter()
         self.problem.evaluations = 0
         success, status, plan, cost = False, "non-finite measurement", warm, np.nan
+        inexact = False
         if np.all(np.isfinite(state)) and np.all(np.isfinite(reference)):
             self.model.tau_ext_n_m = float(tau_ext)
             try:
@@ -250,18 +261,29 @@ class NmpcController(LeafSystem):
                     self.problem.update_box(self._box)
                     result = self._solver.Solve(self._prog, np.zeros(warm.size), self._options)
                     plan = self.problem.inputs_from(result.GetSolution(self._z))
-                    success = result.is_success() and bool(np.all(np.isfinite(plan)))
+                    finite = bool(np.all(np.isfinite(plan)))
+                    success = result.is_success() and finite
                     status = result.get_solution_result().name
                     cost = result.get_optimal_cost() if success else np.nan
+                    if not success and finite and status == "kIterationLimit":
+                        inexact = self._improves(np.clip(plan, -1.0, 1.0), warm)
             except (RuntimeError, np.linalg.LinAlgError) as error:  # must not stop the machine
                 status = f"exception: {error}"
-        fallback = not success
+        fallback = not (success or inexact)
         if fallback:
             plan = warm
         plan = np.clip(plan, -1.0, 1.0)
         record = SolveRecord(t, 1e3 * (time.perf_counter() - start), success, status,
-                             self.problem.evaluations, float(cost), float(plan[0]), fallback)
+                             self.problem.evaluations, float(cost), float(plan[0]), fallback,
+                             inexact)
         return plan, record
+
+    def _improves(self, plan, warm) -> bool:
+        """Whether an iteration-limited plan is feasible and cheaper than the warm start."""
+        theta, _ = self.problem.trajectory(plan)
+        lo, hi = self.problem.joint_range
+        feasible = bool(np.all(np.isfinite(theta)) and np.all((theta >= lo) & (theta <= hi)))
+        return feasible and self.problem.cost(plan) < self.problem.cost(warm)
 
     def _optional_input(self, context, name: str) -> float:
         port = self.GetInputPort(name)

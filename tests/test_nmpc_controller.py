@@ -211,16 +211,23 @@ def test_non_finite_measurement_applies_the_shifted_previous_plan(controller, wh
     assert np.all(np.isfinite(plan))
 
 
-def test_solver_failure_applies_the_shifted_previous_plan():
-    """One SNOPT major iteration cannot converge a 0.05 rad step: the solve reports failure and
-    the shifted previous plan is applied, not the unconverged iterate."""
+def test_unconverged_solve_never_applies_a_worse_plan_than_the_shifted_one():
+    """One SNOPT major iteration cannot converge a 0.05 rad step: the solve reports failure,
+    and the plan applied is its iterate only if that is cheaper than the shifted previous plan
+    (inexact), else the shifted plan itself (fallback)."""
     settings = dataclasses.replace(SETTINGS, max_iterations=1)
     controller = NmpcController(P, settings, JOINT_RANGE)
     theta0 = 0.05
-    plan, record = controller.solve(0.0, _holding_state_pa(theta0), np.full(NP, theta0 + 0.05),
-                                    0.0, PREVIOUS_PLAN)
-    assert not record.success and record.fallback
-    np.testing.assert_array_equal(plan, _shifted(PREVIOUS_PLAN))
+    state, reference = _holding_state_pa(theta0), np.full(NP, theta0 + 0.05)
+    plan, record = controller.solve(0.0, state, reference, 0.0, PREVIOUS_PLAN)
+    assert not record.success and record.inexact != record.fallback
+    shifted = _shifted(PREVIOUS_PLAN)
+    problem = controller.problem
+    problem.set_problem(_to_model(state), reference, shifted)
+    if record.fallback:
+        np.testing.assert_array_equal(plan, shifted)
+    else:
+        assert problem.cost(plan) < problem.cost(shifted)
 
 
 def test_leaf_system_update_with_nan_state_outputs_the_shifted_plan(controller):
@@ -319,3 +326,20 @@ def test_zero_order_hold_with_a_moving_reference():
     jumps = log.sample_times()[1:][np.diff(values) != 0]
     # Every change shows at the first log sample after a solve time.
     np.testing.assert_allclose(jumps, TS * np.arange(len(jumps)) + 0.005, atol=1e-9)
+
+
+def test_iteration_limited_solve_applies_an_improving_plan():
+    """With SNOPT stopped after two major iterations, the plan it reached is applied when it
+    is feasible and cheaper than the warm start (inexact), and otherwise the shifted plan."""
+    settings = Nmpc(max_iterations=2)
+    limited = NmpcController(P, settings, JOINT_RANGE)
+    theta0 = 0.05
+    state = _holding_state_pa(theta0)
+    reference = np.full(NP, theta0 - 0.02)  # blade down: needs a positive command
+    plan, record = limited.solve(0.0, state, reference, 0.0, np.zeros(NC))
+    assert record.status == "kIterationLimit" and not record.success
+    assert record.inexact and not record.fallback
+    problem = limited.problem
+    problem.set_problem(_to_model(state), reference, np.zeros(NC))
+    assert problem.cost(plan) < problem.cost(np.zeros(NC))
+    assert np.all(np.abs(plan) <= 1.0)
