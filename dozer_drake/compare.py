@@ -19,7 +19,7 @@ import numpy as np
 
 from dozer_drake.metrics import compute_metrics, world_error
 from dozer_drake.outputs import resolve_scenario
-from dozer_drake.scenario import Scenario, validate_tree
+from dozer_drake.scenario import Scenario, dump_scenario, validate_tree
 from dozer_drake.simulation import simulate
 
 DEFAULT_SCENARIOS = ["load", "trench_soil", "trench_terrain"]
@@ -72,7 +72,7 @@ def run_comparison(names: list[str], out: Path, progress: bool = True) -> list[d
                    **{key: metrics[key] for key in TABLE_KEYS}}
             rows.append(row)
             errors[(name, variant)] = (result.logs["time"], world_error(result))
-            (out / f"{name}__{variant}.yaml").write_text(_dump(scenario))
+            (out / f"{name}__{variant}.yaml").write_text(dump_scenario(scenario))
     for row in rows:
         paper = next(r for r in rows if r["scenario"] == row["scenario"]
                      and r["variant"] == "paper")
@@ -82,12 +82,6 @@ def run_comparison(names: list[str], out: Path, progress: bool = True) -> list[d
     (out / "compare.md").write_text(markdown_table(rows))
     plot_overlay(errors, out / "compare_errors.png")
     return rows
-
-
-def _dump(scenario: Scenario) -> str:
-    from dozer_drake.scenario import dump_scenario
-
-    return dump_scenario(scenario)
 
 
 def markdown_table(rows: list[dict]) -> str:
@@ -142,6 +136,16 @@ def add_subcommand(subparsers) -> None:
 
 
 def _main(args) -> int:
+    from dozer_drake.cli import UsageError
+
+    for name in args.scenarios:
+        try:
+            scenario = resolve_scenario(name)
+        except (ValueError, FileNotFoundError) as error:
+            raise UsageError(str(error)) from error
+        if scenario.controller != "nmpc":
+            raise UsageError(f"{name}: compare needs an NMPC scenario (controller: nmpc), this "
+                             f"one has controller: {scenario.controller}")
     rows = run_comparison(args.scenarios, Path(args.out))
     print(markdown_table(rows))
     print(f"wrote {args.out}/compare.md, compare.json, compare_errors.png")

@@ -98,11 +98,13 @@ def body_motion_source(scenario: Scenario) -> BodyMotionSource | TerrainBodyMoti
 def edge_load_trajectory(load: EdgeLoad, duration_s: float) -> PiecewisePolynomial:
     """[f_x, f_z] on the edge over time: zero, then a linear ramp to -downward_force_n."""
     ramp = max(load.ramp_s, 1e-6)
-    times = [0.0, load.start_s, load.start_s + ramp, max(duration_s, load.start_s + ramp) + 1.0]
-    if load.start_s == 0.0:
-        times, forces = times[1:], [0.0, -1.0, -1.0]
+    end = max(duration_s, load.start_s + ramp) + 1.0
+    if load.start_s == 0.0 and load.ramp_s == 0.0:  # acting from the start
+        times, forces = [0.0, end], [-1.0, -1.0]
+    elif load.start_s == 0.0:
+        times, forces = [0.0, ramp, end], [0.0, -1.0, -1.0]
     else:
-        forces = [0.0, 0.0, -1.0, -1.0]
+        times, forces = [0.0, load.start_s, load.start_s + ramp, end], [0.0, 0.0, -1.0, -1.0]
     values = np.vstack([np.zeros(len(times)), load.downward_force_n * np.array(forces)])
     return PiecewisePolynomial.FirstOrderHold(times, values)
 
@@ -237,8 +239,9 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, joint_st
         builder.Connect(body_motion.GetOutputPort("pose"), pitch.get_input_port())
         builder.Connect(pitch.get_output_port(), controller.GetInputPort("body_pitch"))
     if scenario.estimator.enabled:
-        observer = builder.AddSystem(LoadObserver(scenario.model,
-                                                  scenario.estimator.bandwidth_rad_s))
+        observer = builder.AddSystem(LoadObserver(
+            scenario.model, scenario.estimator.bandwidth_rad_s,
+            model_uses_body_pitch=settings.use_body_pitch))
         observer.set_name("load_observer")
         builder.Connect(joint_state.get_output_port(), observer.GetInputPort("joint_state"))
         builder.Connect(hydraulics.GetOutputPort("pressures"), observer.GetInputPort("pressures"))
@@ -276,8 +279,13 @@ def set_initial_state(diagram: Diagram, context: Context, scenario: Scenario) ->
     plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(context),
                                     np.concatenate([q, v]))
     params = scenario.plant
+    # The pressures hold the blade against gravity and whatever load acts on the edge at t = 0.
+    edge_load = diagram.GetSubsystemByName("edge_force_to_generalized")
+    load_torque = edge_load.GetOutputPort("generalized_force").Eval(
+        edge_load.GetMyContextFromRoot(context))[arm_v]
     p_a, p_b = physics.holding_pressures(params.arm, params.cylinder, scenario.initial_theta1_rad,
-                                         scenario.initial_pressure_a_pa, body_pitch=q[body_q[2]])
+                                         scenario.initial_pressure_a_pa, body_pitch=q[body_q[2]],
+                                         applied_torque=load_torque)
     hydraulics = diagram.GetSubsystemByName("hydraulics")
     hydraulics.set_pressures(hydraulics.GetMyMutableContextFromRoot(context), p_a, p_b)
     if diagram.HasSubsystemNamed("load_observer"):

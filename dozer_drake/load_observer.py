@@ -29,14 +29,17 @@ class LoadObserver(LeafSystem):
       body_pose, body_velocity, body_acceleration: the body's [x, z, pitch] and rates.
     Output ports:
       tau_ext: the estimated external torque on joint 1 (N m; positive pulls the blade down).
-      tau_unmodelled: tau_ext minus the body-motion torque, i.e. everything the NMPC's
-        prediction model (eq. 1 with the body pitch in gravity) lacks, held over its horizon.
+      tau_unmodelled: everything the NMPC's prediction model lacks, held over its horizon:
+        tau_ext minus the body-motion torque, and, for a model with the paper's level-body
+        gravity (model_uses_body_pitch False), the gravity difference the pitch makes.
     Continuous state: h_hat (N m s), initialised to the measured momentum by `initialize`.
     """
 
     def __init__(self, params: MachineParams, bandwidth_rad_s: float,
-                 friction_smoothing_m_s: float | None = None):
+                 friction_smoothing_m_s: float | None = None,
+                 model_uses_body_pitch: bool = True):
         super().__init__()
+        self._model_uses_body_pitch = model_uses_body_pitch
         self._arm, self._cyl = params.arm, params.cylinder
         self._gain = float(bandwidth_rad_s)
         self._friction_smoothing = friction_smoothing_m_s
@@ -70,7 +73,13 @@ class LoadObserver(LeafSystem):
         output.SetAtIndex(0, self._estimate(context))
 
     def _calc_unmodelled(self, context, output: BasicVector):
-        output.SetAtIndex(0, self._estimate(context) - self._body_torque(context))
+        unmodelled = self._estimate(context) - self._body_torque(context)
+        if not self._model_uses_body_pitch:  # the model's gravity assumes a level body
+            theta = self.GetInputPort("joint_state").Eval(context)[0]
+            pitch = self.GetInputPort("body_pose").Eval(context)[2]
+            unmodelled += (physics.gravity_torque(self._arm, theta, 0.0)
+                           - physics.gravity_torque(self._arm, theta, pitch))
+        output.SetAtIndex(0, unmodelled)
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         theta, theta_dot = self.GetInputPort("joint_state").Eval(context)

@@ -92,12 +92,16 @@ class NmpcProblem:
         self.evaluations = 0
         self._cache_key, self._cache = None, None
 
-    def set_problem(self, x0, reference, warm_start) -> None:
-        """Sets the measured state, the previewed reference and the warm start, and computes
-        the preconditioner at the warm start."""
+    def set_measurement(self, x0, reference) -> None:
+        """Sets the measured state and the previewed reference."""
         self.x0 = np.asarray(x0, dtype=float)
         self.reference = np.asarray(reference, dtype=float)
         self._cache_key = None
+
+    def set_problem(self, x0, reference, warm_start) -> None:
+        """Sets the measured state, the previewed reference and the warm start, and computes
+        the preconditioner at the warm start."""
+        self.set_measurement(x0, reference)
         self.warm_start = np.asarray(warm_start, dtype=float)
         self.transform = np.linalg.inv(np.linalg.cholesky(self.gauss_newton_hessian(
             self.warm_start))).T
@@ -218,8 +222,11 @@ class NmpcController(LeafSystem):
         super().__init__()
         self.settings = settings
         smoothing = ModelSmoothing(settings.friction_smoothing_m_s, settings.opening_smoothing)
+        # The CasADi peer builds its own model; ours then only checks its iteration-limited
+        # plans, so the numpy backend spares the numba compile.
+        backend = "numpy" if settings.solver == "casadi-ipopt" else settings.model_backend
         self.model = PredictionModel(model_params, settings.sample_time_s, settings.substeps,
-                                     smoothing, settings.model_backend)
+                                     smoothing, backend)
         self.problem = NmpcProblem(self.model, settings, joint_range)
         self._prog, self._z, self._box = self.problem.make_program()
         self._peer = None
@@ -255,7 +262,11 @@ class NmpcController(LeafSystem):
                         model_state(*state), reference, warm, float(tau_ext),
                         self.model.body_pitch_rad)
                     self.problem.evaluations = evaluations
-                    success = success and bool(np.all(np.isfinite(plan)))
+                    finite = bool(np.all(np.isfinite(plan)))
+                    success = success and finite
+                    if not success and finite and status == "Maximum_Iterations_Exceeded":
+                        self.problem.set_measurement(model_state(*state), reference)
+                        inexact = self._improves(np.clip(plan, -1.0, 1.0), warm)
                 else:
                     self.problem.set_problem(model_state(*state), reference, warm)
                     self.problem.update_box(self._box)

@@ -187,7 +187,8 @@ class CylinderParams:
 
     stroke_m: float = 1.22
     """Piston stroke x_max. Chosen with the mounting geometry so that the blade reaches about
-    0.6 m below and 1.05 m above the ground, the dig depth and lift height of this class."""
+    0.68 m below and 1.12 m above the ground at the stroke's ends, covering the working range
+    (ArmParams.working_range_rad: 0.6 m dig depth, 1.05 m lift height, typical of this class)."""
 
     closed_length_m: float = 1.50
     """Pin-to-pin length of the fully retracted cylinder (stroke + 0.28 m of piston, gland and

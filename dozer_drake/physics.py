@@ -148,7 +148,7 @@ def signed_sqrt(dp, transition_pa=0.0):
     chamber reaches the supply or return pressure. transition_pa = 0 gives the exact eq. (8).
     """
     if transition_pa == 0.0:
-        return np.sign(dp.real) * np.sqrt(np.abs(dp))
+        return np.sign(dp.real) * np.sqrt(dp * np.sign(dp.real))  # complex-step safe |dp|
     return dp / np.sqrt(np.sqrt(dp * dp + transition_pa * transition_pa))
 
 
@@ -354,10 +354,13 @@ def joint_acceleration(arm: ArmParams, tau, theta1, tau_ext=0.0, body_pitch=0.0)
     return (tau + gravity_torque(arm, theta1, body_pitch) - tau_ext) / arm.inertia_about_joint_kg_m2
 
 
-def holding_pressures(arm: ArmParams, cylinder: CylinderParams, theta1, p_a, body_pitch=0.0):
+def holding_pressures(arm: ArmParams, cylinder: CylinderParams, theta1, p_a, body_pitch=0.0,
+                      applied_torque=0.0):
     """Chamber pressures [p_a, p_b] that hold the arm still at theta1 with the given p_a (Pa):
-    the hydraulic torque balances gravity with zero friction (at rest)."""
-    force = -gravity_torque(arm, theta1, body_pitch) / (cylinder.count * moment_arm(arm, theta1))
+    the hydraulic torque balances gravity and any other applied joint torque (N m, e.g. a load
+    on the edge), with zero friction (at rest)."""
+    force = -(gravity_torque(arm, theta1, body_pitch) + applied_torque) / (
+        cylinder.count * moment_arm(arm, theta1))
     p_b = (p_a * cylinder.area_a_m2 - force) / cylinder.area_b_m2
     return p_a, p_b
 

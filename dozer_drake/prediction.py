@@ -226,6 +226,11 @@ class PredictionModel:
 
     def __init__(self, params: MachineParams, sample_time_s: float, substeps: int,
                  smoothing: ModelSmoothing = ModelSmoothing(), backend: str = "numpy"):
+        if not params.valve.laminar_transition_pa > 0:
+            raise ValueError(
+                f"model.valve.laminar_transition_pa = {params.valve.laminar_transition_pa} is "
+                "invalid for the prediction model: accepted a value > 0 (the exact root of eq. 8 "
+                "has an infinite slope at zero pressure drop)")
         self.params = params
         self.sample_time_s = float(sample_time_s)
         self.substeps = int(substeps)

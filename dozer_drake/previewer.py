@@ -45,8 +45,11 @@ def extrapolate_body_pose(pose, velocity, dt):
 
 
 class ReferencePreviewer(LeafSystem):
-    """Table 1: for k = 1..Np, predict the body pose at t0 + k Ts by eq. (17), construct the desired
-    edge point in the world, and solve the inverse kinematics for theta1_ref(k).
+    """Table 1: predict the body pose at t0 + k Ts by eq. (17), construct the desired edge point
+    in the world, and solve the inverse kinematics for theta1_ref(k). Table 1 loops over
+    m = 0..Np-1 while eq. (15) needs theta1_ref at t0 + k Ts for k = 1..Np; this previewer
+    computes those (k = 1..Np), so that each reference is aligned with the prediction it is
+    compared with.
 
     In the space domain the desired elevation is taken at the edge's predicted world x, computed
     from the predicted body pose with the blade's current pose in the body frame (the paper's

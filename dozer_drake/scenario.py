@@ -144,7 +144,8 @@ class Reference:
 
     domain: str = "time"
     """"time": elevation as a function of time (stationary vehicle); "space": as a function of
-    the edge's world x (mapped to time by the vehicle speed, eq. 16)."""
+    the edge's world x. The previewer takes it at the edge's predicted world x over the
+    horizon, which for constant speed is eq. (16)'s mapping dt = dx / v."""
     at: list[float] = field(default_factory=lambda: [0.0])
     """Knot abscissas: times (s) in the time domain, world x (m) in the space domain."""
     elevation_m: list[float] = field(default_factory=lambda: [0.03])
@@ -419,12 +420,13 @@ def load_scenario(filename: str | None = None, data: str | None = None) -> Scena
     out-of-range values raise an error naming the field."""
     try:
         scenario = yaml_load_typed(schema=Scenario, filename=filename, data=data)
-    except (ValueError, TypeError) as error:
+    except (ValueError, TypeError, RuntimeError, yaml.YAMLError) as error:
         text = data if data is not None else open(filename).read()
-        message = _wrong_type(Scenario, yaml.safe_load(text) or {}, "")
-        if message is None:
-            raise
-        raise ValueError(message) from error
+        try:
+            message = _wrong_type(Scenario, yaml.safe_load(text) or {}, "")
+        except yaml.YAMLError:
+            message = None
+        raise ValueError(message or f"scenario {filename or 'data'}: {error}") from error
     return validate_tree(scenario)
 
 

@@ -147,7 +147,6 @@ class TerrainBodyMotion(LeafSystem):
         self.DeclareContinuousState(4)
         self._ground_index = self.DeclareDiscreteState(np.asarray(initial_heights, dtype=float))
         self._edge_index = self.DeclareDiscreteState(2)
-        self._edge_known = False
         self.DeclarePeriodicDiscreteUpdateEvent(cut_period_s, 0.0, self._cut)
         state = {self.xc_ticket(), self.time_ticket()}
         ground = {self.discrete_state_ticket(self._ground_index)}
