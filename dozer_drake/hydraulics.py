@@ -6,9 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dozer_drake import physics
-from dozer_drake.parameters import MachineParams
-
-PA_PER_MPA = 1.0e6
+from dozer_drake.parameters import PA_PER_MPA, MachineParams
 
 
 class CylinderHydraulics(LeafSystem):

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dozer_drake.parameters import MachineParams
+from dozer_drake.parameters import PA_PER_MPA, MachineParams
 
 # Imported by name so that `dozer_drake.compiled` can hand numba the compiled twins.
 from dozer_drake.physics import (
@@ -65,7 +65,6 @@ from dozer_drake.physics import (
     valve_flows,
 )
 
-PA_PER_MPA = 1.0e6
 COMPLEX_STEP = 1.0e-30
 STATE_NAMES = ("theta1_rad", "theta1_dot_rad_s", "p_a_mpa", "p_b_mpa", "x_v", "x_v_dot_1_s")
 
