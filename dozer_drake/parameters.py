@@ -36,6 +36,23 @@ def _require(condition: bool, name: str, accepted: str, value) -> None:
         raise ValueError(f"{name} = {value!r} is invalid: accepted {accepted}")
 
 
+def check_knots(owner: str, abscissa_name: str, abscissa, nonnegative: bool = False,
+                **series) -> None:
+    """Knots of a curve: a strictly increasing, finite abscissa (>= 0 if `nonnegative`) and,
+    per named series, one finite value per knot. Errors name `owner.field`."""
+    a = np.asarray(abscissa, dtype=float)
+    _require(a.ndim == 1 and a.size >= 1 and bool(np.all(np.isfinite(a))),
+             f"{owner}.{abscissa_name}", "a list of at least one finite value", abscissa)
+    _require(bool(np.all(np.diff(a) > 0)), f"{owner}.{abscissa_name}",
+             "strictly increasing values", abscissa)
+    _require(not nonnegative or a[0] >= 0, f"{owner}.{abscissa_name}", "values >= 0",
+             abscissa)
+    for name, values in series.items():
+        _require(len(values) == a.size and all(math.isfinite(v) for v in values),
+                 f"{owner}.{name}", f"{a.size} finite values (one per entry of {abscissa_name})",
+                 values)
+
+
 def _positive(obj, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)

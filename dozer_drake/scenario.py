@@ -15,20 +15,8 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from pydrake.systems.analysis import SimulatorConfig
 
-from dozer_drake.parameters import MachineParams, _require
+from dozer_drake.parameters import MachineParams, _require, check_knots
 from dozer_drake.soil import SoilParams
-
-
-def _check_knots(owner: str, times: list[float], **series: list[float]) -> None:
-    t = np.asarray(times, dtype=float)
-    _require(t.ndim == 1 and t.size >= 1 and bool(np.all(np.isfinite(t))), f"{owner}.times_s",
-             "a list of at least one finite time", times)
-    _require(bool(np.all(np.diff(t) > 0)), f"{owner}.times_s", "strictly increasing times",
-             times)
-    _require(t[0] >= 0, f"{owner}.times_s", "times >= 0", times)
-    for name, values in series.items():
-        _require(len(values) == t.size and all(math.isfinite(v) for v in values),
-                 f"{owner}.{name}", f"{t.size} finite values (one per entry of times_s)", values)
 
 
 @dataclass
@@ -56,7 +44,8 @@ class Terrain:
     """Damping ratio of that mode, in [0.1, 3] (tracks on soil are heavily damped)."""
 
     def __post_init__(self):
-        _check_knots("Terrain", self.ground_at_m, ground_elevation_m=self.ground_elevation_m)
+        check_knots("Terrain", "ground_at_m", self.ground_at_m,
+                    ground_elevation_m=self.ground_elevation_m)
         _require(1.0 <= self.track_length_m <= 6.0, "Terrain.track_length_m", "[1, 6] m",
                  self.track_length_m)
         _require(0.005 <= self.grid_step_m <= 0.5, "Terrain.grid_step_m", "[0.005, 0.5] m",
@@ -89,8 +78,8 @@ class BodyMotion:
     knots; x is x_m[0] + speed_m_s t."""
 
     def __post_init__(self):
-        _check_knots("BodyMotion", self.times_s, x_m=self.x_m, z_m=self.z_m,
-                     pitch_rad=self.pitch_rad)
+        check_knots("BodyMotion", "times_s", self.times_s, nonnegative=True, x_m=self.x_m,
+                    z_m=self.z_m, pitch_rad=self.pitch_rad)
         _require(all(abs(p) < 0.6 for p in self.pitch_rad), "BodyMotion.pitch_rad",
                  "pitch angles within (-0.6, 0.6) rad", self.pitch_rad)
         _require(math.isfinite(self.speed_m_s) and abs(self.speed_m_s) <= 5.0,
@@ -132,7 +121,8 @@ class TestLaw:
     """Derivative gain on the joint rate error, >= 0."""
 
     def __post_init__(self):
-        _check_knots("TestLaw", self.times_s, theta1_rad=self.theta1_rad)
+        check_knots("TestLaw", "times_s", self.times_s, nonnegative=True,
+                    theta1_rad=self.theta1_rad)
         _require(self.kp_per_rad >= 0, "TestLaw.kp_per_rad", "a gain >= 0", self.kp_per_rad)
         _require(self.kd_s_per_rad >= 0, "TestLaw.kd_s_per_rad", "a gain >= 0",
                  self.kd_s_per_rad)
@@ -155,7 +145,8 @@ class Reference:
     def __post_init__(self):
         _require(self.domain in ("time", "space"), "Reference.domain", "'time' or 'space'",
                  self.domain)
-        _check_knots("Reference", self.at, elevation_m=self.elevation_m)
+        check_knots("Reference", "at", self.at, nonnegative=self.domain == "time",
+                    elevation_m=self.elevation_m)
 
 
 @dataclass

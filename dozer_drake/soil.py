@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from dozer_drake.parameters import _require
+from dozer_drake.parameters import _require, check_knots
 
 STANDSTILL_BAND_M_S = 0.05
 """Forward speed over which the horizontal cutting resistance builds up, as tanh(v / this): the
@@ -57,17 +57,8 @@ class SoilParams:
             _require(isinstance(value, (int, float)) and not isinstance(value, bool)
                      and math.isfinite(value) and value >= 0, f"SoilParams.{name}",
                      "a finite coefficient >= 0 (N/m)", value)
-        at = np.asarray(self.ground_at_m, dtype=float)
-        _require(at.ndim == 1 and at.size >= 1 and bool(np.all(np.isfinite(at))),
-                 "SoilParams.ground_at_m", "a list of at least one finite x (m)",
-                 self.ground_at_m)
-        _require(bool(np.all(np.diff(at) > 0)), "SoilParams.ground_at_m",
-                 "strictly increasing x", self.ground_at_m)
-        _require(len(self.ground_elevation_m) == at.size
-                 and all(math.isfinite(z) for z in self.ground_elevation_m),
-                 "SoilParams.ground_elevation_m",
-                 f"{at.size} finite elevations (one per entry of ground_at_m)",
-                 self.ground_elevation_m)
+        check_knots("SoilParams", "ground_at_m", self.ground_at_m,
+                    ground_elevation_m=self.ground_elevation_m)
 
 
 def ground_elevation(params: SoilParams, x_m):

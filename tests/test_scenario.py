@@ -148,3 +148,18 @@ def test_default_scenarios_share_no_parameter_objects():
     a, b = Scenario(), Scenario()
     a.plant.arm.mass_kg = 3300.0
     assert b.plant.arm.mass_kg == 3200.0 and a.model.arm.mass_kg == 3200.0
+
+
+def test_knot_errors_name_their_own_abscissa_and_space_knots_may_be_negative():
+    """World-x knots (a space-domain reference, the ground) may lie behind the origin; times
+    may not; and an error names the field that is wrong."""
+    load_scenario(data="controller: nmpc\nreference:\n  domain: space\n  at: [-3.0, 6.0]\n"
+                       "  elevation_m: [0.0, -0.1]\n")
+    load_scenario(data="body_motion:\n  terrain:\n    ground_at_m: [-2.0, 5.0]\n"
+                       "    ground_elevation_m: [0.0, 0.1]\n")
+    with pytest.raises(ValueError, match=r"Terrain\.ground_at_m"):
+        load_scenario(data="body_motion:\n  terrain:\n    ground_at_m: [5.0, 1.0]\n"
+                           "    ground_elevation_m: [0.0, 0.1]\n")
+    with pytest.raises(ValueError, match=r"Reference\.at"):
+        load_scenario(data="reference:\n  domain: time\n  at: [-1.0, 2.0]\n"
+                           "  elevation_m: [0.0, 0.0]\n")
