@@ -221,7 +221,8 @@ class NmpcController(LeafSystem):
     def __init__(self, model_params, settings, joint_range):
         super().__init__()
         self.settings = settings
-        smoothing = ModelSmoothing(settings.friction_smoothing_m_s, settings.opening_smoothing)
+        smoothing = ModelSmoothing(settings.friction_smoothing_m_s, settings.opening_smoothing,
+                                   settings.limit_valve_smoothing_pa)
         # The CasADi peer builds its own model; ours then only checks its iteration-limited
         # plans, so the numpy backend spares the numba compile.
         backend = "numpy" if settings.solver == "casadi-ipopt" else settings.model_backend

@@ -179,6 +179,9 @@ class Nmpc:
     narrower makes the friction mode too stiff for RK4 at rest."""
     opening_smoothing: float = 0.01
     """Spool travel over which the model's opening tables are rounded (> 0)."""
+    limit_valve_smoothing_pa: float = 0.05e6
+    """Pressure over which the model's make-up and relief valves' corners are rounded (Pa,
+    > 0)."""
     cost_scale: float = 1.0e3
     """Constant factor on the cost (same minimiser; values near one for the tolerances)."""
     max_iterations: int = 100
@@ -214,7 +217,8 @@ class Nmpc:
                      getattr(self, name))
         _require(0.002 <= self.friction_smoothing_m_s <= 0.1, "Nmpc.friction_smoothing_m_s",
                  "[0.002, 0.1] m/s", self.friction_smoothing_m_s)
-        for name in ("q_growth", "opening_smoothing", "cost_scale", "optimality_tolerance"):
+        for name in ("q_growth", "opening_smoothing", "limit_valve_smoothing_pa", "cost_scale",
+                     "optimality_tolerance"):
             _require(getattr(self, name) > 0, f"Nmpc.{name}", "a value > 0", getattr(self, name))
         _require(isinstance(self.substeps, int) and 3 <= self.substeps <= 100, "Nmpc.substeps",
                  "an integer in [3, 100]", self.substeps)
