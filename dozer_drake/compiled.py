@@ -35,7 +35,7 @@ _PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "_smooth_ramp_sl
             "stribeck_friction", "stribeck_friction_slope", "end_stop_force", "cylinder_force",
             "cylinder_length", "moment_arm", "moment_arm_slope", "piston_position",
             "joint_torque", "gravity_torque", "joint_acceleration"]
-_PREDICTION = ["lumped_dynamics", "lumped_jacobian", "_axpy", "rk4_sample"]
+_PREDICTION = ["lumped_dynamics", "lumped_jacobian", "_axpy", "rk4_combine"]
 _NOT_INLINED = {"lumped_jacobian"}
 _PROPERTIES = {parameters.ValveParams: ["flow_coefficient_m3_s_sqrt_pa"],
                parameters.CylinderParams: ["area_a_m2", "area_b_m2"],
@@ -105,8 +105,9 @@ def _compile_namespace() -> dict:
 
 _drop_stale_cache()
 _NAMESPACE = _compile_namespace()
-_rk4_sample = _NAMESPACE["rk4_sample"]
 _lumped_jacobian = _NAMESPACE["lumped_jacobian"]
+_axpy = _NAMESPACE["_axpy"]
+_rk4_combine = _NAMESPACE["rk4_combine"]
 
 
 @numba.njit(cache=True)
@@ -152,23 +153,14 @@ def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pi
         for _ in range(substeps):
             f1 = _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k1)
             _shift(sens, 0.5 * h, k1, s_stage)
-            x2 = (x[0] + 0.5 * h * f1[0], x[1] + 0.5 * h * f1[1], x[2] + 0.5 * h * f1[2],
-                  x[3] + 0.5 * h * f1[3], x[4] + 0.5 * h * f1[4], x[5] + 0.5 * h * f1[5])
-            f2 = _stage(constants, x2, u, tau_ext, pitch, s_stage, index, jac, k2)
+            f2 = _stage(constants, _axpy(x, 0.5 * h, f1), u, tau_ext, pitch, s_stage, index, jac,
+                        k2)
             _shift(sens, 0.5 * h, k2, s_stage)
-            x3 = (x[0] + 0.5 * h * f2[0], x[1] + 0.5 * h * f2[1], x[2] + 0.5 * h * f2[2],
-                  x[3] + 0.5 * h * f2[3], x[4] + 0.5 * h * f2[4], x[5] + 0.5 * h * f2[5])
-            f3 = _stage(constants, x3, u, tau_ext, pitch, s_stage, index, jac, k3)
+            f3 = _stage(constants, _axpy(x, 0.5 * h, f2), u, tau_ext, pitch, s_stage, index, jac,
+                        k3)
             _shift(sens, h, k3, s_stage)
-            x4 = (x[0] + h * f3[0], x[1] + h * f3[1], x[2] + h * f3[2], x[3] + h * f3[3],
-                  x[4] + h * f3[4], x[5] + h * f3[5])
-            f4 = _stage(constants, x4, u, tau_ext, pitch, s_stage, index, jac, k4)
-            x = (x[0] + h / 6.0 * (f1[0] + 2.0 * f2[0] + 2.0 * f3[0] + f4[0]),
-                 x[1] + h / 6.0 * (f1[1] + 2.0 * f2[1] + 2.0 * f3[1] + f4[1]),
-                 x[2] + h / 6.0 * (f1[2] + 2.0 * f2[2] + 2.0 * f3[2] + f4[2]),
-                 x[3] + h / 6.0 * (f1[3] + 2.0 * f2[3] + 2.0 * f3[3] + f4[3]),
-                 x[4] + h / 6.0 * (f1[4] + 2.0 * f2[4] + 2.0 * f3[4] + f4[4]),
-                 x[5] + h / 6.0 * (f1[5] + 2.0 * f2[5] + 2.0 * f3[5] + f4[5]))
+            f4 = _stage(constants, _axpy(x, h, f3), u, tau_ext, pitch, s_stage, index, jac, k4)
+            x = _rk4_combine(x, h, f1, f2, f3, f4)
             for i in range(6):
                 for j in range(nc):
                     sens[i, j] += h / 6.0 * (k1[i, j] + 2.0 * k2[i, j] + 2.0 * k3[i, j]

@@ -197,6 +197,16 @@ def _axpy(x, a, k):
             x[4] + a * k[4], x[5] + a * k[5])
 
 
+def rk4_combine(x, step, k1, k2, k3, k4):
+    """The classic RK4 update x + h/6 (k1 + 2 k2 + 2 k3 + k4) of a 6-tuple."""
+    return (x[0] + step / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+            x[1] + step / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+            x[2] + step / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+            x[3] + step / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+            x[4] + step / 6.0 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+            x[5] + step / 6.0 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]))
+
+
 def rk4_sample(c, x, u, tau_ext, pitch, step, substeps):
     """f_d: `substeps` classic RK4 steps of length `step` with u held; x is a 6-tuple."""
     for _ in range(substeps):
@@ -207,12 +217,7 @@ def rk4_sample(c, x, u, tau_ext, pitch, step, substeps):
         k3 = lumped_dynamics(c, x3[0], x3[1], x3[2], x3[3], x3[4], x3[5], u, tau_ext, pitch)
         x4 = _axpy(x, step, k3)
         k4 = lumped_dynamics(c, x4[0], x4[1], x4[2], x4[3], x4[4], x4[5], u, tau_ext, pitch)
-        x = (x[0] + step / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
-             x[1] + step / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
-             x[2] + step / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
-             x[3] + step / 6.0 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
-             x[4] + step / 6.0 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
-             x[5] + step / 6.0 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]))
+        x = rk4_combine(x, step, k1, k2, k3, k4)
     return x
 
 
