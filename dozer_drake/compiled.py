@@ -28,8 +28,7 @@ from dozer_drake import parameters, physics, prediction
 from dozer_drake.parameters import MachineParams
 
 _PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "_smooth_ramp_slope",
-            "spool_acceleration", "smooth_opening", "smooth_opening_slope",
-            "smooth_opening_and_slope", "signed_sqrt",
+            "spool_acceleration", "smooth_opening", "smooth_opening_and_slope", "signed_sqrt",
             "signed_sqrt_slope", "orifice_flow", "valve_flows", "limit_valve_flow",
             "limit_valve_flow_slope", "chamber_volumes", "chamber_pressure_rates",
             "stribeck_friction", "stribeck_friction_slope", "end_stop_force", "cylinder_force",

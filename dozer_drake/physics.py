@@ -21,7 +21,8 @@ The functions are complex-step safe: every comparison looks at real parts (`.rea
 kink is a multiplication by a comparison's 0/1 result, so the NMPC can differentiate them
 exactly by evaluating them at complex arguments (the imaginary part carries the derivative, see
 `dozer_drake.prediction`). The few non-analytic exact forms (a table's linear interpolation,
-sign(dp), sign(x_dot)) have smooth variants selected by a parameter, for the prediction model.
+sign(dp), sign(x_dot)) have smooth variants for the prediction model: `smooth_opening`, and
+the regularisation parameters of `signed_sqrt` and `stribeck_friction`.
 The functions the prediction model calls are also written so that numba can compile them
 unchanged for scalar arguments, with parameters given as namedtuples carrying the same field
 names (`dozer_drake.compiled`): one source for the plant, the numpy model and the compiled one.
@@ -72,17 +73,13 @@ def spool_acceleration(valve: ValveParams, x_v, x_v_dot, u):
     return -2.0 * xi * wn * x_v_dot - wn**2 * x_v + wn**2 * u
 
 
-def table_opening(table: OpeningTable, s, smoothing=0.0):
+def table_opening(table: OpeningTable, s):
     """Relative opening of one path at spool travel s in its opening direction (Fig. 3).
 
-    Linear interpolation between breakpoints, zero for s <= 0, held beyond full stroke. With
-    smoothing > 0 every corner of the interpolant is rounded over that width of spool travel
-    (see `smooth_opening`), for the prediction model.
+    Linear interpolation between breakpoints, zero for s <= 0, held beyond full stroke. The
+    prediction model rounds the corners instead (`opening_corners`, `smooth_opening`).
     """
-    if smoothing == 0.0:
-        return np.interp(np.real(s), table.spool_position, table.opening, left=0.0)
-    knots, slope_changes = opening_corners(table)
-    return smooth_opening(knots, slope_changes, s, smoothing)
+    return np.interp(np.real(s), table.spool_position, table.opening, left=0.0)
 
 
 def opening_corners(table: OpeningTable):
@@ -103,16 +100,8 @@ def smooth_opening(knots, slope_changes, s, smoothing):
     return total
 
 
-def smooth_opening_slope(knots, slope_changes, s, smoothing):
-    """d/ds of `smooth_opening`."""
-    total = 0.0 * s
-    for i in range(knots.shape[0]):
-        total = total + slope_changes[i] * _smooth_ramp_slope(s - knots[i], smoothing)
-    return total
-
-
 def smooth_opening_and_slope(knots, slope_changes, s, smoothing):
-    """`smooth_opening` and `smooth_opening_slope` together, sharing each corner's root."""
+    """`smooth_opening` and its derivative d/ds together, sharing each corner's root."""
     value, slope = 0.0 * s, 0.0 * s
     for i in range(knots.shape[0]):
         a = s - knots[i]
@@ -122,16 +111,16 @@ def smooth_opening_and_slope(knots, slope_changes, s, smoothing):
     return value, slope
 
 
-def path_openings(valve: ValveParams, x_v, smoothing=0.0):
+def path_openings(valve: ValveParams, x_v):
     """Openings [eps_PA, eps_PB, eps_AT, eps_BT] of the four flow paths at spool position x_v.
 
     P->A and B->T open for x_v > 0 (cylinder extends, blade down); P->B and A->T for x_v < 0.
     """
     return np.array([
-        table_opening(valve.table_pa, x_v, smoothing),
-        table_opening(valve.table_pb, -x_v, smoothing),
-        table_opening(valve.table_at, -x_v, smoothing),
-        table_opening(valve.table_bt, x_v, smoothing),
+        table_opening(valve.table_pa, x_v),
+        table_opening(valve.table_pb, -x_v),
+        table_opening(valve.table_at, -x_v),
+        table_opening(valve.table_bt, x_v),
     ])
 
 

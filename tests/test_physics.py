@@ -327,7 +327,7 @@ def test_smooth_opening_slope_is_its_derivative(s):
     complex_step = physics.smooth_opening(knots, changes, s + 1j * COMPLEX_H, 0.01).imag / COMPLEX_H
     central = (physics.smooth_opening(knots, changes, s + 1e-7, 0.01)
                - physics.smooth_opening(knots, changes, s - 1e-7, 0.01)) / 2e-7
-    assert physics.smooth_opening_slope(knots, changes, s, 0.01) == pytest.approx(
+    assert physics.smooth_opening_and_slope(knots, changes, s, 0.01)[1] == pytest.approx(
         complex_step, rel=1e-12, abs=1e-14)
     assert complex_step == pytest.approx(central, rel=1e-6, abs=1e-8)
 
@@ -362,10 +362,8 @@ def test_moment_arm_slope_is_its_derivative(theta):
 
 
 @pytest.mark.parametrize("s", [-0.2, 0.0, 0.1, 0.15, 0.42, 1.0])
-def test_smooth_opening_and_slope_equal_the_separate_functions(s):
+def test_smooth_opening_and_slope_value_equals_smooth_opening(s):
     knots, changes = physics.opening_corners(ValveParams().table_bt)
-    value, slope = physics.smooth_opening_and_slope(knots, changes, s, 0.01)
+    value, _ = physics.smooth_opening_and_slope(knots, changes, s, 0.01)
     assert value == pytest.approx(physics.smooth_opening(knots, changes, s, 0.01), rel=1e-14,
                                   abs=1e-16)
-    assert slope == pytest.approx(physics.smooth_opening_slope(knots, changes, s, 0.01),
-                                  rel=1e-14, abs=1e-16)
