@@ -110,19 +110,14 @@ def run_statistics(result, setup_s: float) -> dict:
     """One run's statistics (see the module docstring)."""
     from dozer_drake import metrics
 
-    log = result.solve_log
-    wall_ms = log.array("wall_ms")
+    solves = metrics.solve_metrics(result)
     error = metrics.world_error(result)
     wall = result.wall_time_s
     return {
-        "solves": len(log.records),
-        "solve_ms_median": float(np.median(wall_ms)),
-        "solve_ms_p95": float(np.percentile(wall_ms, 95)),
-        "solve_ms_p99": float(np.percentile(wall_ms, 99)),
-        "solve_ms_max": float(np.max(wall_ms)),
-        "iterations_mean": float(np.mean(log.array("cost_evaluations"))),
-        "failures": int(log.failures),
-        "inexact": int(log.inexact),
+        **{key: solves[key] for key in ("solves", "solve_ms_median", "solve_ms_p95",
+                                        "solve_ms_p99", "solve_ms_max", "iterations_mean")},
+        "failures": solves["solver_failures"],
+        "inexact": solves["solver_inexact"],
         "setup_s": float(setup_s),
         "wall_s": float(wall),
         "realtime_factor": result.scenario.duration_s / wall if wall > 0 else float("inf"),

@@ -105,7 +105,8 @@ def _range(values: np.ndarray) -> list[float]:
 
 def solve_metrics(result: SimulationResult) -> dict:
     """NMPC solve statistics; every value None for the test law (or a run without solves)."""
-    keys = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_max", "solve_ms_mean",
+    keys = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
+            "solve_ms_mean",
             "iterations_mean", "cost_evaluations_mean", "cost_evaluations_max",
             "solver_failures", "solver_inexact", "solver_statuses")
     log = result.solve_log
@@ -120,6 +121,7 @@ def solve_metrics(result: SimulationResult) -> dict:
         "solves": len(log.records),
         "solve_ms_median": float(np.median(wall_ms)),
         "solve_ms_p95": float(np.percentile(wall_ms, 95)),
+        "solve_ms_p99": float(np.percentile(wall_ms, 99)),
         "solve_ms_max": float(np.max(wall_ms)),
         "solve_ms_mean": float(np.mean(wall_ms)),
         "iterations_mean": float(np.mean(evaluations)),
