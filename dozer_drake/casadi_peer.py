@@ -131,8 +131,13 @@ class CasadiOcp:
             "print_time": False,
             "error_on_fail": False,
         }
-        self.solver = ca.nlpsol("nmpc_ocp", "ipopt",
-                                {"x": u, "p": parameters, "f": cost, "g": theta}, options)
+        # With and without the joint-range constraint, as NmpcController's programs
+        # (Nmpc.joint_range_constraint), so that both sides solve alike.
+        self.solvers = {
+            True: ca.nlpsol("nmpc_ocp", "ipopt",
+                            {"x": u, "p": parameters, "f": cost, "g": theta}, options),
+            False: ca.nlpsol("nmpc_ocp_box", "ipopt",
+                             {"x": u, "p": parameters, "f": cost}, options)}
         self._lbx, self._ubx = ca.DM(np.full(nc, -1.0)), ca.DM(np.full(nc, 1.0))
         self._lbg = ca.DM(np.full(np_, self.joint_range[0]))
         self._ubg = ca.DM(np.full(np_, self.joint_range[1]))
@@ -140,13 +145,29 @@ class CasadiOcp:
 
     def solve(self, x0_model, reference, warm_start, tau_ext=0.0, pitch=0.0):
         """One OCP solve from the model state x0_model (pressures in MPa, see
-        prediction.model_state), warm-started from warm_start."""
+        prediction.model_state), warm-started from warm_start. With joint_range_constraint
+        "when_needed" the constrained NLP is solved only if the box-only plan leaves the joint
+        range; `evaluations` then counts the iterations of both."""
         p = np.concatenate([np.asarray(x0_model, dtype=float).ravel(),
                             np.asarray(reference, dtype=float).ravel(),
                             [float(tau_ext), float(pitch)]])
-        solution = self.solver(x0=np.asarray(warm_start, dtype=float), p=p, lbx=self._lbx,
-                               ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
-        stats = self.solver.stats()
-        plan = np.asarray(solution["x"], dtype=float).ravel()
+        constrained = self.settings.joint_range_constraint == "always"
+        iterations = 0
+        while True:
+            bounds = {"lbg": self._lbg, "ubg": self._ubg} if constrained else {}
+            solver = self.solvers[constrained]
+            solution = solver(x0=np.asarray(warm_start, dtype=float), p=p, lbx=self._lbx,
+                              ubx=self._ubx, **bounds)
+            stats = solver.stats()
+            iterations += int(stats.get("iter_count", 0))
+            plan = np.asarray(solution["x"], dtype=float).ravel()
+            if constrained or self._within_joint_range(x0_model, plan, tau_ext, pitch):
+                break
+            constrained = True
         return (plan, bool(stats["success"]), str(stats["return_status"]),
-                float(solution["f"]), int(stats.get("iter_count", 0)))
+                float(solution["f"]), iterations)
+
+    def _within_joint_range(self, x0_model, plan, tau_ext, pitch) -> bool:
+        theta = np.asarray(self.rollout_function(x0_model, plan, tau_ext, pitch))[:, 0]
+        lo, hi = self.joint_range
+        return bool(np.all(np.isfinite(theta)) and np.all((theta >= lo) & (theta <= hi)))

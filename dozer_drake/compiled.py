@@ -34,7 +34,7 @@ _PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "_smooth_ramp_sl
             "stribeck_friction", "stribeck_friction_slope", "end_stop_force", "cylinder_force",
             "cylinder_length", "moment_arm", "moment_arm_slope", "piston_position",
             "joint_torque", "gravity_torque", "joint_acceleration"]
-_PREDICTION = ["lumped_dynamics", "lumped_jacobian", "_axpy", "rk4_combine"]
+_PREDICTION = ["lumped_rates", "lumped_dynamics", "lumped_jacobian", "_axpy", "rk4_combine"]
 _NOT_INLINED = {"lumped_jacobian"}
 _PROPERTIES = {parameters.ValveParams: ["flow_coefficient_m3_s_sqrt_pa"],
                parameters.CylinderParams: ["area_a_m2", "area_b_m2"],
@@ -83,6 +83,14 @@ def _drop_stale_cache() -> None:
         pass
 
 
+# Division by zero gives inf/nan as in numpy (the reference backend) instead of a raised
+# exception, which also removes a zero check from every division. Fast-math only lets LLVM
+# contract, reassociate and use reciprocals; NaN and inf keep their meaning, so a diverging
+# rollout still reaches the solver as non-finite.
+_JIT = {"cache": True, "error_model": "numpy",
+        "fastmath": {"contract", "arcp", "afn", "reassoc", "nsz"}}
+
+
 def _compile_namespace() -> dict:
     # A registered module holds the twins, so that numba's disk cache can find them again.
     module = types.ModuleType("dozer_drake._compiled_twins")
@@ -98,7 +106,7 @@ def _compile_namespace() -> dict:
             function = getattr(module, name)
             twin = types.FunctionType(function.__code__, namespace, name, function.__defaults__)
             inline = "never" if name in _NOT_INLINED else "always"
-            namespace[name] = numba.njit(cache=True, inline=inline)(twin)
+            namespace[name] = numba.njit(inline=inline, **_JIT)(twin)
     return namespace
 
 
@@ -109,22 +117,22 @@ _axpy = _NAMESPACE["_axpy"]
 _rk4_combine = _NAMESPACE["rk4_combine"]
 
 
-@numba.njit(cache=True)
-def _shift(sens, a, k_sens, out):
-    """out = sens + a k_sens, without allocating."""
+@numba.njit(**_JIT)
+def _shift(sens, a, k_sens, out, columns):
+    """out = sens + a k_sens over the first `columns` columns, without allocating."""
     for i in range(sens.shape[0]):
-        for j in range(sens.shape[1]):
+        for j in range(columns):
             out[i, j] = sens[i, j] + a * k_sens[i, j]
 
 
-@numba.njit(cache=True)
+@numba.njit(**_JIT)
 def _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k_sens):
-    """One RK4 stage: the rates at x and their sensitivities k_sens = A sens + B e_index."""
+    """One RK4 stage: the rates at x and their sensitivities k_sens = A sens + B e_index, over
+    the columns 0..index (the inputs after u_index have not acted yet: theirs are zero)."""
     rates = _lumped_jacobian(constants, x[0], x[1], x[2], x[3], x[4], x[5], u, tau_ext, pitch,
                              jac)
-    nc = sens.shape[1]
     for i in range(6):
-        for j in range(nc):
+        for j in range(index + 1):
             total = 0.0
             for m in range(6):
                 total += jac[i, m] * sens[m, j]
@@ -133,7 +141,7 @@ def _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k_sens):
     return rates
 
 
-@numba.njit(cache=True)
+@numba.njit(**_JIT)
 def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pitch, states,
                      sens_out, work):
     """RK4 rollout with forward sensitivities d x / d u_j propagated stage by stage through the
@@ -148,20 +156,21 @@ def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pi
     h = step
     for k in range(horizon):
         index = min(k, nc - 1)
+        columns = index + 1
         u = inputs[index]
         for _ in range(substeps):
             f1 = _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k1)
-            _shift(sens, 0.5 * h, k1, s_stage)
+            _shift(sens, 0.5 * h, k1, s_stage, columns)
             f2 = _stage(constants, _axpy(x, 0.5 * h, f1), u, tau_ext, pitch, s_stage, index, jac,
                         k2)
-            _shift(sens, 0.5 * h, k2, s_stage)
+            _shift(sens, 0.5 * h, k2, s_stage, columns)
             f3 = _stage(constants, _axpy(x, 0.5 * h, f2), u, tau_ext, pitch, s_stage, index, jac,
                         k3)
-            _shift(sens, h, k3, s_stage)
+            _shift(sens, h, k3, s_stage, columns)
             f4 = _stage(constants, _axpy(x, h, f3), u, tau_ext, pitch, s_stage, index, jac, k4)
             x = _rk4_combine(x, h, f1, f2, f3, f4)
             for i in range(6):
-                for j in range(nc):
+                for j in range(columns):
                     sens[i, j] += h / 6.0 * (k1[i, j] + 2.0 * k2[i, j] + 2.0 * k3[i, j]
                                              + k4[i, j])
         for i in range(6):

@@ -34,6 +34,9 @@ class SolveRecord:
     inexact: bool = False
     """The solver stopped at its iteration limit with a finite plan better than the warm start,
     and that plan was applied (real-time practice: a better plan now beats none)."""
+    joint_constrained: bool = False
+    """The program with the joint-range constraint was solved (see Nmpc.joint_range_constraint):
+    always, or because the plan of the program without it left the joint range."""
 
 
 @dataclass
@@ -155,20 +158,28 @@ class NmpcProblem:
         theta, sens = self.trajectory(self.inputs_from(values))
         return InitializeAutoDiff(theta, (sens @ self.transform) @ d_z)[:, 0]
 
-    def make_program(self):
-        """The program in the preconditioned variables z; returns it, z and the input box
-        constraint whose coefficients `update_box` sets before each solve."""
+    def make_program(self, joint_range_constraint: bool = True):
+        """The program in the preconditioned variables z, with or without the joint-range
+        constraint; returns it, z and the input box constraint whose coefficients `update_box`
+        sets before each solve."""
         nc = self.settings.control_horizon
         prog = MathematicalProgram()
         z = prog.NewContinuousVariables(nc, "z")
         box = prog.AddLinearConstraint(np.eye(nc), -np.ones(nc), np.ones(nc), z)
         prog.AddCost(self._cost_callback, vars=z)
-        lo, hi = self.joint_range
-        prog.AddConstraint(self._joint_callback,
-                           lb=np.full(self.settings.prediction_horizon, lo),
-                           ub=np.full(self.settings.prediction_horizon, hi), vars=z,
-                           description="joint_range")
+        if joint_range_constraint:
+            lo, hi = self.joint_range
+            prog.AddConstraint(self._joint_callback,
+                               lb=np.full(self.settings.prediction_horizon, lo),
+                               ub=np.full(self.settings.prediction_horizon, hi), vars=z,
+                               description="joint_range")
         return prog, z, box
+
+    def within_joint_range(self, inputs) -> bool:
+        """Whether the plan's predicted theta_1..theta_Np stay inside the joint range."""
+        theta, _ = self.trajectory(inputs)
+        lo, hi = self.joint_range
+        return bool(np.all(np.isfinite(theta)) and np.all((theta >= lo) & (theta <= hi)))
 
     def update_box(self, box) -> None:
         """-1 <= u_ws + T z <= 1."""
@@ -184,6 +195,9 @@ def make_solver(settings):
         options.SetOption(solver.id(), "Major iterations limit", settings.max_iterations)
         options.SetOption(solver.id(), "Major optimality tolerance", settings.optimality_tolerance)
         options.SetOption(solver.id(), "Major feasibility tolerance", 1e-6)
+        # No finite-difference check of the gradients at every solve (one extra rollout each):
+        # tests/test_nmpc_controller.py checks them against finite differences instead.
+        options.SetOption(solver.id(), "Verify level", -1)
     elif settings.solver == "ipopt":
         solver = IpoptSolver()
         options.SetOption(solver.id(), "max_iter", settings.max_iterations)
@@ -229,7 +243,11 @@ class NmpcController(LeafSystem):
         self.model = PredictionModel(model_params, settings.sample_time_s, settings.substeps,
                                      smoothing, backend)
         self.problem = NmpcProblem(self.model, settings, joint_range)
-        self._prog, self._z, self._box = self.problem.make_program()
+        # Both programs, built once: solving without the joint-range constraint first is exact
+        # when its plan stays inside the range (the constraint is then inactive), and it spares
+        # SNOPT Np nonlinear rows (settings.joint_range_constraint).
+        self._programs = {constrained: self.problem.make_program(constrained)
+                          for constrained in (False, True)}
         self._peer = None
         if settings.solver == "casadi-ipopt":
             # The benchmark's peer: the identical OCP in CasADi (optional extra, `.[bench]`).
@@ -254,7 +272,7 @@ class NmpcController(LeafSystem):
         start = time.perf_counter()
         self.problem.evaluations = 0
         success, status, plan, cost = False, "non-finite measurement", warm, np.nan
-        inexact = False
+        inexact = constrained = False
         if np.all(np.isfinite(state)) and np.all(np.isfinite(reference)):
             self.model.tau_ext_n_m = float(tau_ext)
             try:
@@ -270,15 +288,12 @@ class NmpcController(LeafSystem):
                         inexact = self._improves(np.clip(plan, -1.0, 1.0), warm)
                 else:
                     self.problem.set_problem(model_state(*state), reference, warm)
-                    self.problem.update_box(self._box)
-                    result = self._solver.Solve(self._prog, np.zeros(warm.size), self._options)
-                    plan = self.problem.inputs_from(result.GetSolution(self._z))
-                    finite = bool(np.all(np.isfinite(plan)))
-                    success = result.is_success() and finite
-                    status = result.get_solution_result().name
-                    cost = result.get_optimal_cost() if success else np.nan
-                    if not success and finite and status == "kIterationLimit":
-                        inexact = self._improves(np.clip(plan, -1.0, 1.0), warm)
+                    constrained = self.settings.joint_range_constraint == "always"
+                    plan, success, status, cost, inexact = self._solve_program(constrained, warm)
+                    if not constrained and not self.problem.within_joint_range(
+                            np.clip(plan, -1.0, 1.0)):
+                        constrained = True
+                        plan, success, status, cost, inexact = self._solve_program(True, warm)
             except (RuntimeError, np.linalg.LinAlgError) as error:  # must not stop the machine
                 status = f"exception: {error}"
         fallback = not (success or inexact)
@@ -287,15 +302,29 @@ class NmpcController(LeafSystem):
         plan = np.clip(plan, -1.0, 1.0)
         record = SolveRecord(t, 1e3 * (time.perf_counter() - start), success, status,
                              self.problem.evaluations, float(cost), float(plan[0]), fallback,
-                             inexact)
+                             inexact, constrained)
         return plan, record
+
+    def _solve_program(self, constrained: bool, warm):
+        """Solves one of the two programs from the warm start (z = 0): (plan, success, status,
+        cost, inexact)."""
+        prog, z, box = self._programs[constrained]
+        self.problem.update_box(box)
+        result = self._solver.Solve(prog, np.zeros(warm.size), self._options)
+        plan = self.problem.inputs_from(result.GetSolution(z))
+        finite = bool(np.all(np.isfinite(plan)))
+        success = result.is_success() and finite
+        status = result.get_solution_result().name
+        cost = result.get_optimal_cost() if success else np.nan
+        inexact = False
+        if not success and finite and status == "kIterationLimit":
+            inexact = self._improves(np.clip(plan, -1.0, 1.0), warm)
+        return plan, success, status, cost, inexact
 
     def _improves(self, plan, warm) -> bool:
         """Whether an iteration-limited plan is feasible and cheaper than the warm start."""
-        theta, _ = self.problem.trajectory(plan)
-        lo, hi = self.problem.joint_range
-        feasible = bool(np.all(np.isfinite(theta)) and np.all((theta >= lo) & (theta <= hi)))
-        return feasible and self.problem.cost(plan) < self.problem.cost(warm)
+        return (self.problem.within_joint_range(plan)
+                and self.problem.cost(plan) < self.problem.cost(warm))
 
     def _optional_input(self, context, name: str) -> float:
         port = self.GetInputPort(name)

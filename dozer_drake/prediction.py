@@ -102,13 +102,21 @@ def model_constants(params: MachineParams, smoothing: ModelSmoothing, valve=None
 
 def lumped_dynamics(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_ext, pitch):
     """Continuous-time f(x, u) of eqs. (1)-(12), component by component (returns a 6-tuple)."""
-    valve, cyl, arm = c.valve, c.cylinder, c.arm
-    p_a, p_b = p_a_mpa * PA_PER_MPA, p_b_mpa * PA_PER_MPA
     w = c.opening_smoothing
     openings = (smooth_opening(c.knots_pa, c.changes_pa, x_v, w),
                 smooth_opening(c.knots_pb, c.changes_pb, -x_v, w),
                 smooth_opening(c.knots_at, c.changes_at, -x_v, w),
                 smooth_opening(c.knots_bt, c.changes_bt, x_v, w))
+    return lumped_rates(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_ext, pitch,
+                        openings)
+
+
+def lumped_rates(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_ext, pitch,
+                 openings):
+    """`lumped_dynamics` given the four path openings (eps_PA, eps_PB, eps_AT, eps_BT) at x_v,
+    so that `lumped_jacobian` computes them only once, with their slopes."""
+    valve, cyl, arm = c.valve, c.cylinder, c.arm
+    p_a, p_b = p_a_mpa * PA_PER_MPA, p_b_mpa * PA_PER_MPA
     piston = piston_position(arm, cyl, theta)
     piston_dot = moment_arm(arm, theta) * theta_dot
     q_a, q_b = valve_flows(valve, cyl, openings, p_a, p_b)
@@ -125,9 +133,7 @@ def lumped_jacobian(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_
                     jac):
     """The partial derivatives of `lumped_dynamics` (chain rule through the physics functions'
     `*_slope` twins): jac[i, j] = d f_i / d x_j for the six states and jac[i, 6] = d f_i / d u.
-    The values themselves come from `lumped_dynamics`, which is returned."""
-    rates = lumped_dynamics(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_ext,
-                            pitch)
+    The values themselves come from `lumped_rates` (as in `lumped_dynamics`) and are returned."""
     valve, cyl, arm = c.valve, c.cylinder, c.arm
     p_a, p_b = p_a_mpa * PA_PER_MPA, p_b_mpa * PA_PER_MPA
     w = c.opening_smoothing
@@ -136,6 +142,8 @@ def lumped_jacobian(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_
     e_at, de_at = smooth_opening_and_slope(c.knots_at, c.changes_at, -x_v, w)
     e_bt, de_bt = smooth_opening_and_slope(c.knots_bt, c.changes_bt, x_v, w)
     de_pb, de_at = -de_pb, -de_at
+    rates = lumped_rates(c, theta, theta_dot, p_a_mpa, p_b_mpa, x_v, x_v_dot, u, tau_ext, pitch,
+                         (e_pa, e_pb, e_at, e_bt))
     kv, pt = valve.flow_coefficient_m3_s_sqrt_pa, valve.laminar_transition_pa
     ps, pr = cyl.supply_pressure_pa, cyl.return_pressure_pa
     v1, v2 = signed_sqrt(ps - p_a, pt), signed_sqrt(p_a - pr, pt)

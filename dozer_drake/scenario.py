@@ -188,6 +188,10 @@ class Nmpc:
     """Solver iteration limit per solve (SNOPT major iterations, IPOPT iterations)."""
     optimality_tolerance: float = 1.0e-6
     """SNOPT major optimality tolerance / IPOPT tol."""
+    joint_range_constraint: str = "when_needed"
+    """"when_needed": solve without the joint-range constraint first and again with it only
+    if that plan leaves the joint range (the same solution whenever the constraint is
+    inactive, at less cost); "always": every solve has it."""
     use_body_pitch: bool = False
     """Give the prediction model the measured body pitch in its gravity term (False: the paper's
     level-body eq. 1)."""
@@ -224,6 +228,9 @@ class Nmpc:
                  "an integer in [3, 100]", self.substeps)
         _require(isinstance(self.max_iterations, int) and self.max_iterations >= 1,
                  "Nmpc.max_iterations", "an integer >= 1", self.max_iterations)
+        _require(self.joint_range_constraint in ("when_needed", "always"),
+                 "Nmpc.joint_range_constraint", "'when_needed' or 'always'",
+                 self.joint_range_constraint)
         _require(self.previewer in ("paper", "terrain"), "Nmpc.previewer",
                  "'paper' or 'terrain'", self.previewer)
         _require(self.model_backend in ("numba", "numpy"), "Nmpc.model_backend",

@@ -182,6 +182,33 @@ def test_joint_range_constraint_near_the_stroke_end(controller):
     assert theta[-1] > hi - 0.005  # it did move towards the limit
 
 
+@pytest.mark.parametrize("upper_margin_rad, constrained", [(0.3, False), (0.004, True)])
+def test_joint_range_constraint_when_needed_solves_as_always(upper_margin_rad, constrained):
+    """"when_needed" solves without the joint-range constraint first and again with it only
+    when that plan leaves the range. Far from the range (0.3 rad) the first plan stands; with
+    the upper limit 0.004 rad above the blade and a reference 0.02 rad up, the first
+    plan crosses it, the constrained program is solved, and the plan respects the limit. Both
+    give the plan of "always", which has the constraint in every solve."""
+    theta0 = 0.05
+    joint_range = (JOINT_RANGE[0], theta0 + upper_margin_rad)
+    state, reference = _holding_state_pa(theta0), np.full(NP, theta0 + 0.02)
+    plans = {}
+    for mode in ("when_needed", "always"):
+        settings = dataclasses.replace(SETTINGS, joint_range_constraint=mode)
+        plans[mode], record = NmpcController(P, settings, joint_range).solve(
+            0.0, state, reference, 0.0, np.zeros(NC))
+        assert record.success
+        assert record.joint_constrained == (constrained or mode == "always")
+    np.testing.assert_allclose(plans["when_needed"], plans["always"], atol=1e-4)
+    theta = _independent_model().rollout(_to_model(state), plans["when_needed"], NP)[:, 0]
+    assert np.max(theta) <= joint_range[1] + 1e-5
+    if constrained:
+        unconstrained = NmpcController(P, SETTINGS, (JOINT_RANGE[0], theta0 + 0.3)).solve(
+            0.0, state, reference, 0.0, np.zeros(NC))[0]
+        theta_free = _independent_model().rollout(_to_model(state), unconstrained, NP)[:, 0]
+        assert np.max(theta_free) > joint_range[1] + 1e-3  # the constraint was needed
+
+
 # --- Failure handling ----------------------------------------------------------------------
 
 PREVIOUS_PLAN = np.array([0.3, -0.2, 0.5, 1.4, -0.1])  # 1.4: the warm start is clipped to the box
