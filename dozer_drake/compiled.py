@@ -187,16 +187,30 @@ class CompiledRollout:
             params, smoothing, as_namedtuple(params.valve), as_namedtuple(params.cylinder),
             as_namedtuple(params.arm))
         self._buffers = None
+        self._kernel = _rollout_forward
         # Compile (or load from the disk cache) now, not inside the first timed solve.
-        self.rollout_with_sensitivity(np.zeros(6), np.zeros(2), 1, 1e-3, 1, 0.0, 0.0)
+        arguments = self._arguments(np.zeros(6), np.zeros(2), 1, 1e-3, 1, 0.0, 0.0)
+        _rollout_forward(*arguments)
+        # Every call passes arguments of these same types, so the compiled overload is called
+        # directly: the dispatcher's type resolution of the nested parameter namedtuples costs
+        # about 7 us a call, a twentieth of a rollout.
+        signature = tuple(numba.typeof(argument) for argument in arguments)
+        self._kernel = _rollout_forward.overloads[signature].entry_point
 
-    def rollout_with_sensitivity(self, x0, inputs, horizon, step, substeps, tau_ext, pitch):
+    def _arguments(self, x0, inputs, horizon, step, substeps, tau_ext, pitch):
+        inputs = np.ascontiguousarray(inputs, dtype=float).ravel()
         nc = inputs.size
         if self._buffers is None or self._buffers[1].shape != (horizon, 6, nc):
             self._buffers = (np.empty((horizon, 6)), np.empty((horizon, 6, nc)),
                              np.empty((7, 6, max(nc, 7))))
         states, sensitivity, work = self._buffers
-        _rollout_forward(self._constants, np.ascontiguousarray(x0, dtype=float),
-                         np.ascontiguousarray(inputs, dtype=float), horizon, step, substeps,
-                         float(tau_ext), float(pitch), states, sensitivity, work)
+        return (self._constants, np.ascontiguousarray(x0, dtype=float).ravel(), inputs,
+                int(horizon), float(step), int(substeps), float(tau_ext), float(pitch), states,
+                sensitivity, work)
+
+    def rollout_with_sensitivity(self, x0, inputs, horizon, step, substeps, tau_ext, pitch):
+        """States (horizon x 6) and d x_k / d u_j (horizon x 6 x Nc)."""
+        arguments = self._arguments(x0, inputs, horizon, step, substeps, tau_ext, pitch)
+        self._kernel(*arguments)
+        states, sensitivity, _ = self._buffers
         return states.copy(), sensitivity.copy()
