@@ -187,12 +187,14 @@ class NmpcProblem:
                                            1.0 - self.warm_start)
 
 
-def make_solver(settings):
-    """The solver and its options, as recorded in the run's scenario."""
+def make_solver(settings, iteration_limit: int | None = None):
+    """The solver and its options, as recorded in the run's scenario (iteration_limit: instead
+    of settings.max_iterations)."""
     options = SolverOptions()
+    limit = settings.max_iterations if iteration_limit is None else iteration_limit
     if settings.solver == "snopt":
         solver = SnoptSolver()
-        options.SetOption(solver.id(), "Major iterations limit", settings.max_iterations)
+        options.SetOption(solver.id(), "Major iterations limit", limit)
         options.SetOption(solver.id(), "Major optimality tolerance", settings.optimality_tolerance)
         options.SetOption(solver.id(), "Major feasibility tolerance", 1e-6)
         # No finite-difference check of the gradients at every solve (one extra rollout each):
@@ -200,7 +202,7 @@ def make_solver(settings):
         options.SetOption(solver.id(), "Verify level", -1)
     elif settings.solver == "ipopt":
         solver = IpoptSolver()
-        options.SetOption(solver.id(), "max_iter", settings.max_iterations)
+        options.SetOption(solver.id(), "max_iter", limit)
         options.SetOption(solver.id(), "tol", settings.optimality_tolerance)
         options.SetOption(solver.id(), "print_level", 0)
         options.SetOption(solver.id(), "hessian_approximation", "limited-memory")
@@ -255,7 +257,8 @@ class NmpcController(LeafSystem):
 
             self._peer = CasadiOcp(model_params, settings, joint_range, smoothing)
         else:
-            self._solver, self._options = make_solver(settings)
+            self._solver, options = make_solver(settings)
+            self._options = {settings.max_iterations: options}  # by iteration limit
         self.solve_log = SolveLog()
         self.DeclareVectorInputPort("state", 6)
         self.DeclareVectorInputPort("reference", settings.prediction_horizon)
@@ -293,6 +296,9 @@ class NmpcController(LeafSystem):
                     if not constrained and not self.problem.within_joint_range(
                             np.clip(plan, -1.0, 1.0)):
                         constrained = True
+                        # From the warm start again, as with "always" (a restart may have moved
+                        # the preconditioner's point).
+                        self.problem.set_problem(model_state(*state), reference, warm)
                         plan, success, status, cost, inexact = self._solve_program(True, warm)
             except (RuntimeError, np.linalg.LinAlgError) as error:  # must not stop the machine
                 status = f"exception: {error}"
@@ -307,19 +313,46 @@ class NmpcController(LeafSystem):
 
     def _solve_program(self, constrained: bool, warm):
         """Solves one of the two programs from the warm start (z = 0): (plan, success, status,
-        cost, inexact)."""
+        cost, inexact).
+
+        With SNOPT and the box-only program, a solve not converged after
+        `preconditioner_refresh_iterations` major
+        iterations is restarted from its iterate with the Gauss-Newton preconditioner
+        recomputed there, within `max_iterations` in total (both in settings). SNOPT's
+        quasi-Newton Hessian, learnt from the warm start, degrades on the long walks through
+        the friction's and deadband's non-convex valleys near velocity reversals (condition
+        numbers of several hundred); the Gauss-Newton one at the iterate is a better start.
+        The program with the joint-range constraint is not restarted: a restart also drops
+        SNOPT's estimate of the constraint's multipliers, and near an active limit that moved
+        solves into worse local minima."""
         prog, z, box = self._programs[constrained]
-        self.problem.update_box(box)
-        result = self._solver.Solve(prog, np.zeros(warm.size), self._options)
-        plan = self.problem.inputs_from(result.GetSolution(z))
-        finite = bool(np.all(np.isfinite(plan)))
+        refresh = self.settings.preconditioner_refresh_iterations
+        if self.settings.solver != "snopt" or refresh == 0 or constrained:
+            refresh = self.settings.max_iterations
+        budget = self.settings.max_iterations
+        while True:
+            limit = min(refresh, budget)
+            budget -= limit
+            self.problem.update_box(box)
+            result = self._solver.Solve(prog, np.zeros(warm.size), self._options_for(limit))
+            plan = self.problem.inputs_from(result.GetSolution(z))
+            finite = bool(np.all(np.isfinite(plan)))
+            status = result.get_solution_result().name
+            if status != "kIterationLimit" or budget == 0 or not finite:
+                break
+            self.problem.set_problem(self.problem.x0, self.problem.reference,
+                                     np.clip(plan, -1.0, 1.0))
         success = result.is_success() and finite
-        status = result.get_solution_result().name
         cost = result.get_optimal_cost() if success else np.nan
         inexact = False
         if not success and finite and status == "kIterationLimit":
             inexact = self._improves(np.clip(plan, -1.0, 1.0), warm)
         return plan, success, status, cost, inexact
+
+    def _options_for(self, iteration_limit: int):
+        if iteration_limit not in self._options:
+            self._options[iteration_limit] = make_solver(self.settings, iteration_limit)[1]
+        return self._options[iteration_limit]
 
     def _improves(self, plan, warm) -> bool:
         """Whether an iteration-limited plan is feasible and cheaper than the warm start."""

@@ -209,6 +209,25 @@ def test_joint_range_constraint_when_needed_solves_as_always(upper_margin_rad, c
         assert np.max(theta_free) > joint_range[1] + 1e-3  # the constraint was needed
 
 
+@pytest.mark.parametrize("name, x0, reference, inputs", PROBLEMS[:2])
+def test_preconditioner_refresh_keeps_the_solution(name, x0, reference, inputs):
+    """Restarting SNOPT every 3 major iterations with the Gauss-Newton preconditioner
+    recomputed at its iterate (more restarts than the default 15 makes) ends at the solution
+    of the uninterrupted solve. (Not on the third problem: from its random warm start the
+    uninterrupted solve stops at its iteration limit, and restarts change which of the
+    non-convex problem's local minima is reached.)"""
+    solutions = []
+    for refresh in (0, 3):
+        settings = dataclasses.replace(SETTINGS, preconditioner_refresh_iterations=refresh)
+        plan, record = NmpcController(P, settings, JOINT_RANGE).solve(
+            0.0, _to_measured(x0), reference, 0.0, inputs)
+        assert record.success, record.status
+        solutions.append((plan, record.cost))
+    (plan_0, cost_0), (plan_3, cost_3) = solutions
+    assert cost_3 == pytest.approx(cost_0, rel=1e-6)
+    np.testing.assert_allclose(plan_3, plan_0, atol=1e-3)
+
+
 # --- Failure handling ----------------------------------------------------------------------
 
 PREVIOUS_PLAN = np.array([0.3, -0.2, 0.5, 1.4, -0.1])  # 1.4: the warm start is clipped to the box
