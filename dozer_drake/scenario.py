@@ -189,9 +189,10 @@ class Nmpc:
     preconditioner_refresh_iterations: int = 15
     """SNOPT without the joint-range constraint only (see joint_range_constraint): a solve not
     converged after this many major iterations restarts from its iterate with the Gauss-Newton
-    preconditioner recomputed there, within max_iterations in total (0: never). It shortens the longest solves (near velocity reversals: 123 rollouts
-    to 78 on `trench`) and moves no applied command there by more than 2e-4; on a non-convex
-    problem, though, any change of the solver's path may end in another local minimum."""
+    preconditioner recomputed there, within max_iterations in total (0: never). It shortens
+    the longest solves (near velocity reversals: 123 rollouts to 78 on `trench`) and moves no
+    applied command there by more than 2e-4; on a non-convex problem, though, any change of
+    the solver's path may end in another local minimum."""
     optimality_tolerance: float = 1.0e-5
     """SNOPT major optimality tolerance / IPOPT tol. 1e-5 on the scaled cost leaves the
     closed loop as at 1e-6 (the same world error to 0.1 um on `stationary` and `trench`) with
