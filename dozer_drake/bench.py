@@ -2,7 +2,7 @@
 
     python -m dozer_drake.bench [--scenarios stationary trench]
                                 [--configs drake-snopt drake-ipopt casadi-ipopt]
-                                [--repeats N] [--json FILE]
+                                [--repeats N] [--json FILE] [--profile FILE]
 
 Each configuration runs the whole closed-loop scenario (`outputs.resolve_scenario` and
 `simulation.simulate`) with the NMPC solving through it:
@@ -16,25 +16,29 @@ Each configuration runs the whole closed-loop scenario (`outputs.resolve_scenari
 Per run it reports, from the controller's solve log: the solve wall times (median, p95, p99,
 max, in ms, each solve's set-up and preconditioner included), the mean solver effort per solve
 (SolveRecord.cost_evaluations: prediction-model rollouts for the Drake configurations, IPOPT
-iterations for casadi-ipopt), and the fallbacks (failed solves); from the run: the simulation
-wall time and real-time factor (simulated s per wall s, build excluded; `setup_s` is the
-diagram build before it, CasADi's graph and derivatives or numba's cache load included); and
-the world-frame tracking error of the blade edge (`metrics.world_error`: the plant's edge
-against scenario.reference at t, or at the edge's world x). `edge_dz_vs_snopt_max_m` is the
-largest difference of the edge's world elevation from the drake-snopt run of the same
-scenario and repeat. With --repeats N every configuration runs N times and each statistic is
-the median of its N per-run values.
+iterations for casadi-ipopt), the share of the solve time spent in those rollouts
+(`model_time_share`, from SolveRecord.model_ms: the rest is SNOPT or IPOPT, Drake's
+MathematicalProgram and the Python callbacks), and the fallbacks (failed solves); from the run:
+the simulation wall time and real-time factor (simulated s per wall s, build excluded;
+`setup_s` is the diagram build before it, CasADi's graph and derivatives or numba's cache load
+included); and the world-frame tracking error of the blade edge (`metrics.world_error`: the
+plant's edge against scenario.reference at t, or at the edge's world x).
+`edge_dz_vs_snopt_max_m` is the largest difference of the edge's world elevation from the
+drake-snopt run of the same scenario and repeat. With --repeats N every configuration runs N
+times and each statistic is the median of its N per-run values.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import cProfile
 import dataclasses
 import json
 import logging
 import os
 import platform
+import pstats
 import sys
 import time
 from collections.abc import Sequence
@@ -56,7 +60,8 @@ DEFAULT_CONFIGS = ("drake-snopt", "drake-ipopt", "casadi-ipopt")
 BASELINE = "drake-snopt"
 
 STAT_KEYS = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
-             "iterations_mean", "failures", "inexact", "setup_s", "wall_s", "realtime_factor",
+             "iterations_mean", "model_time_share", "failures", "inexact", "setup_s", "wall_s",
+             "realtime_factor",
              "world_error_max_m", "world_error_rms_m", "edge_dz_vs_snopt_max_m")
 
 
@@ -115,7 +120,8 @@ def run_statistics(result, setup_s: float) -> dict:
     wall = result.wall_time_s
     return {
         **{key: solves[key] for key in ("solves", "solve_ms_median", "solve_ms_p95",
-                                        "solve_ms_p99", "solve_ms_max", "iterations_mean")},
+                                        "solve_ms_p99", "solve_ms_max", "iterations_mean",
+                                        "model_time_share")},
         "failures": solves["solver_failures"],
         "inexact": solves["solver_inexact"],
         "setup_s": float(setup_s),
@@ -230,7 +236,8 @@ def _um(value):
 def format_table(rows: list[dict]) -> str:
     """The rows as a fixed-width table (times in ms, errors in mm, edge differences in um)."""
     header = (f"{'scenario':<11} {'config':<18} {'solves':>6} {'med ms':>8} {'p95 ms':>8} "
-              f"{'p99 ms':>8} {'max ms':>8} {'it/sol':>7} {'fail':>4} {'inex':>4} {'setup s':>7} "
+              f"{'p99 ms':>8} {'max ms':>8} {'it/sol':>7} {'model':>5} {'fail':>4} {'inex':>4} "
+              f"{'setup s':>7} "
               f"{'wall s':>7} {'RTF':>6} {'err max mm':>10} {'err rms mm':>10} "
               f"{'dz vs snopt um':>14}")
     lines = [header, "-" * len(header)]
@@ -238,7 +245,8 @@ def format_table(rows: list[dict]) -> str:
         lines.append(
             f"{r['scenario']:<11} {r['config']:<18} {r['solves']:>6d} "
             f"{r['solve_ms_median']:>8.2f} {r['solve_ms_p95']:>8.2f} {r['solve_ms_p99']:>8.2f} "
-            f"{r['solve_ms_max']:>8.2f} {r['iterations_mean']:>7.1f} {r['failures']:>4d} "
+            f"{r['solve_ms_max']:>8.2f} {r['iterations_mean']:>7.1f} "
+            f"{100 * r['model_time_share']:>4.0f}% {r['failures']:>4d} "
             f"{r['inexact']:>4d} "
             f"{r['setup_s']:>7.2f} {r['wall_s']:>7.2f} {r['realtime_factor']:>6.3f} "
             f"{_mm(r['world_error_max_m']):>10} {_mm(r['world_error_rms_m']):>10} "
@@ -272,6 +280,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
                         help="runs per configuration; statistics are medians over them")
     parser.add_argument("--json", metavar="FILE", default=None,
                         help="write the rows (a JSON list, machine info in each) to FILE")
+    parser.add_argument("--profile", metavar="FILE", default=None,
+                        help="run under cProfile, write its statistics to FILE (pstats format) "
+                        "and print the functions with the most time of their own")
     parser.set_defaults(func=run)
     return parser
 
@@ -299,14 +310,25 @@ def run(args: argparse.Namespace) -> int:
         return 2
     machine = machine_info()
     print("bench: " + ", ".join(f"{k} {v}" for k, v in machine.items()), flush=True)
+    profiler = cProfile.Profile() if args.profile else None
     try:
+        if profiler is not None:
+            profiler.enable()
         rows = benchmark(args.scenarios, configs, args.repeats)
     except (ValueError, FileNotFoundError) as error:
         print(f"bench: error: {error}", file=sys.stderr)
         return 2
+    finally:
+        if profiler is not None:
+            profiler.disable()
+    if profiler is not None:
+        profiler.dump_stats(args.profile)
+        print(f"\nprofile written to {args.profile}; functions by own time:")
+        pstats.Stats(profiler).sort_stats("tottime").print_stats(12)
     print()
     print(f"median over {args.repeats} run(s) per configuration; it/sol = rollouts per solve "
-          "(drake-*) or IPOPT iterations per solve (casadi-ipopt)")
+          "(drake-*) or IPOPT iterations per solve (casadi-ipopt); model = share of the solve "
+          "time in the prediction model's rollouts (drake-*)")
     print(format_table(rows))
     for line in ratio_lines(rows):
         print(line)

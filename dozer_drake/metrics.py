@@ -36,6 +36,11 @@ METRIC_NOTES = {
                       "applied",
     "solver_failures": "solves whose result was not used (solver failure, non-finite "
                        "solution or exception): the shifted previous plan was applied",
+    "model_time_share": "share of the NMPC's solve time spent in the prediction model's "
+                        "rollouts (values and sensitivities); the rest is the solver, Drake's "
+                        "MathematicalProgram and the Python callbacks",
+    "joint_constrained_solves": "solves that solved the program with the joint-range "
+                                "constraint (Nmpc.joint_range_constraint)",
     "realtime_factor": "simulated s per wall s (> 1: faster than real time)",
     "world_error_max_last_2s_m": "max |world error| over the run's last 2 s (steady state in "
                                  "the shipped scenarios); m",
@@ -108,7 +113,8 @@ def solve_metrics(result: SimulationResult) -> dict:
     keys = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
             "solve_ms_mean",
             "iterations_mean", "cost_evaluations_mean", "cost_evaluations_max",
-            "solver_failures", "solver_inexact", "solver_statuses")
+            "solver_failures", "solver_inexact", "solver_statuses", "model_time_share",
+            "joint_constrained_solves")
     log = result.solve_log
     if log is None or not log.records:
         return dict.fromkeys(keys)
@@ -130,6 +136,8 @@ def solve_metrics(result: SimulationResult) -> dict:
         "solver_failures": int(log.failures),
         "solver_inexact": int(log.inexact),
         "solver_statuses": dict(sorted(statuses.items())),
+        "model_time_share": float(np.sum(log.array("model_ms")) / np.sum(wall_ms)),
+        "joint_constrained_solves": int(np.sum(log.array("joint_constrained"))),
     }
 
 

@@ -34,6 +34,10 @@ class SolveRecord:
     inexact: bool = False
     """The solver stopped at its iteration limit with a finite plan better than the warm start,
     and that plan was applied (real-time practice: a better plan now beats none)."""
+    model_ms: float = 0.0
+    """Wall time of this solve spent in the prediction model's rollouts (values and
+    sensitivities; 0 for the CasADi peer, whose model runs inside IPOPT): the rest is the
+    solver and its callbacks."""
     joint_constrained: bool = False
     """The program with the joint-range constraint was solved (see Nmpc.joint_range_constraint):
     always, or because the plan of the program without it left the joint range."""
@@ -93,6 +97,7 @@ class NmpcProblem:
         self.x0 = np.zeros(6)
         self.reference = np.zeros(np_)
         self.evaluations = 0
+        self.model_seconds = 0.0
         self._cache_key, self._cache = None, None
 
     def set_measurement(self, x0, reference) -> None:
@@ -123,8 +128,10 @@ class NmpcProblem:
         """Predicted theta_1..theta_Np and d theta_k / d u_j, cached per input vector."""
         key = (np.asarray(inputs, dtype=float).tobytes(), self.x0.tobytes())
         if key != self._cache_key:
+            start = time.perf_counter()
             states, sens = self.model.rollout_with_sensitivity(
                 self.x0, inputs, self.settings.prediction_horizon)
+            self.model_seconds += time.perf_counter() - start
             self._cache_key, self._cache = key, (states[:, 0], sens[:, 0, :])
             self.evaluations += 1
         return self._cache
@@ -273,7 +280,7 @@ class NmpcController(LeafSystem):
         """One NMPC step: returns (plan, record)."""
         warm = np.clip(np.append(previous_plan[1:], previous_plan[-1]), -1.0, 1.0)
         start = time.perf_counter()
-        self.problem.evaluations = 0
+        self.problem.evaluations, self.problem.model_seconds = 0, 0.0
         success, status, plan, cost = False, "non-finite measurement", warm, np.nan
         inexact = constrained = False
         if np.all(np.isfinite(state)) and np.all(np.isfinite(reference)):
@@ -308,7 +315,7 @@ class NmpcController(LeafSystem):
         plan = np.clip(plan, -1.0, 1.0)
         record = SolveRecord(t, 1e3 * (time.perf_counter() - start), success, status,
                              self.problem.evaluations, float(cost), float(plan[0]), fallback,
-                             inexact, constrained)
+                             inexact, 1e3 * self.problem.model_seconds, constrained)
         return plan, record
 
     def _solve_program(self, constrained: bool, warm):

@@ -228,6 +228,26 @@ def test_preconditioner_refresh_keeps_the_solution(name, x0, reference, inputs):
     np.testing.assert_allclose(plan_3, plan_0, atol=1e-3)
 
 
+def test_solve_record_counts_and_times_the_rollouts():
+    """cost_evaluations is the number of prediction-model rollouts the solve ran, and model_ms
+    their wall time, which lies inside the solve's own."""
+    controller = NmpcController(P, SETTINGS, JOINT_RANGE)
+    model, calls = controller.model, []
+    rollout = model.rollout_with_sensitivity
+
+    def counted(*args):
+        calls.append(args)
+        return rollout(*args)
+
+    model.rollout_with_sensitivity = counted
+    theta0 = 0.05
+    _, record = controller.solve(0.0, _holding_state_pa(theta0), np.full(NP, theta0 - 0.01),
+                                 0.0, np.zeros(NC))
+    assert record.success
+    assert record.cost_evaluations == len(calls) > 1
+    assert 0.0 < record.model_ms < record.wall_ms
+
+
 # --- Failure handling ----------------------------------------------------------------------
 
 PREVIOUS_PLAN = np.array([0.3, -0.2, 0.5, 1.4, -0.1])  # 1.4: the warm start is clipped to the box
