@@ -173,6 +173,50 @@ def run_once(name: str, config: str):
     return run_statistics(result, setup_s), result.logs["edge_position"][:, 1].copy()
 
 
+def solver_floor(solves: int = 300, control_horizon: int = 5) -> dict:
+    """SNOPT's own cost through MathematicalProgram on the easiest problem of the NMPC's shape:
+    Nc variables in the same box as a linear constraint, the same options, and a cost
+    callback of the same AutoDiff pattern whose Hessian is the identity (what the
+    Gauss-Newton preconditioning aims at) plus a small quartic term, so that SNOPT's
+    quasi-Newton method has something to learn. The cost costs about 10 us, so this is the
+    floor that Drake + SNOPT put under a solve, whatever the prediction model costs:
+    median ms per solve, cost evaluations per solve, and their ratio."""
+    from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+    from pydrake.solvers import MathematicalProgram, SnoptSolver
+
+    from dozer_drake.nmpc import make_solver
+    from dozer_drake.scenario import Nmpc
+
+    target = np.random.default_rng(0).uniform(-0.3, 0.3, control_horizon)
+    evaluations = [0]
+
+    def cost(z):
+        evaluations[0] += 1
+        values, d_z = ExtractValue(z).ravel(), ExtractGradient(z)
+        error = values - target
+        return AutoDiffXd(0.5 * error @ error + 0.25 * np.sum(values**4),
+                          (error + values**3) @ d_z)
+
+    prog = MathematicalProgram()
+    z = prog.NewContinuousVariables(control_horizon, "z")
+    prog.AddLinearConstraint(np.eye(control_horizon), -np.ones(control_horizon),
+                             np.ones(control_horizon), z)
+    prog.AddCost(cost, vars=z)
+    solver, options = make_solver(Nmpc(solver="snopt"))
+    times, counts = [], []
+    for _ in range(solves):
+        evaluations[0] = 0
+        start = time.perf_counter()
+        result = solver.Solve(prog, np.zeros(control_horizon), options)
+        times.append(time.perf_counter() - start)
+        counts.append(evaluations[0])
+    if not (isinstance(solver, SnoptSolver) and result.is_success()):
+        raise RuntimeError("solver_floor: SNOPT did not solve its quadratic")
+    median_ms = 1e3 * float(np.median(times))
+    return {"solve_ms_median": median_ms, "evaluations_mean": float(np.mean(counts)),
+            "ms_per_evaluation": median_ms / float(np.median(counts))}
+
+
 def _label(name: str) -> str:
     """A scenario argument as shown: a YAML path by its file stem, a shipped name as is."""
     path = Path(name)
@@ -332,6 +376,14 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(rows))
     for line in ratio_lines(rows):
         print(line)
+    if "drake-snopt" in configs:
+        floor = solver_floor()
+        print("solver floor (Drake + SNOPT on a 5-variable quadratic with a 10 us callback): "
+              f"median {floor['solve_ms_median']:.2f} ms per solve, "
+              f"{floor['evaluations_mean']:.1f} evaluations, "
+              f"{1e3 * floor['ms_per_evaluation']:.0f} us per evaluation")
+        for row in rows:
+            row["solver_floor"] = floor
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
         print(f"rows written to {args.json}")

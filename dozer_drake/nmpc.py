@@ -207,6 +207,9 @@ def make_solver(settings, iteration_limit: int | None = None):
         # No finite-difference check of the gradients at every solve (one extra rollout each):
         # tests/test_nmpc_controller.py checks them against finite differences instead.
         options.SetOption(solver.id(), "Verify level", -1)
+        # SNOPT formats its iteration log even when no print file is open: 0.08 ms a solve.
+        options.SetOption(solver.id(), "Major print level", 0)
+        options.SetOption(solver.id(), "Minor print level", 0)
     elif settings.solver == "ipopt":
         solver = IpoptSolver()
         options.SetOption(solver.id(), "max_iter", limit)

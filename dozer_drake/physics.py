@@ -84,10 +84,14 @@ def table_opening(table: OpeningTable, s):
 
 def opening_corners(table: OpeningTable):
     """The table as corners: breakpoints s_i and slope changes c_i, so that the interpolant is
-    sum_i c_i max(s - s_i, 0) (the table starts at zero opening)."""
+    sum_i c_i max(s - s_i, 0) (the table starts at zero opening). Breakpoints where the slope
+    does not change (the start of a deadband) are left out: their terms are zero, and each
+    costs the compiled prediction model a square root and a division per evaluation."""
     knots = np.asarray(table.spool_position, dtype=float)
     slopes = np.diff(table.opening) / np.diff(knots)
-    return knots, np.diff(np.concatenate([[0.0], slopes, [0.0]]))
+    changes = np.diff(np.concatenate([[0.0], slopes, [0.0]]))
+    corner = changes != 0.0
+    return knots[corner], changes[corner]
 
 
 def smooth_opening(knots, slope_changes, s, smoothing):

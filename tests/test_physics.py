@@ -321,6 +321,18 @@ def test_joint_torque_sums_cylinders():
 COMPLEX_H = 1e-30
 
 
+@pytest.mark.parametrize("name", ["table_pa", "table_pb", "table_at", "table_bt"])
+def test_opening_corners_reproduce_the_table(name):
+    """sum_i c_i max(s - s_i, 0) over the corners equals the table's linear interpolation
+    (zero below the first breakpoint, held beyond the last), and no corner is idle."""
+    table = getattr(ValveParams(), name)
+    knots, changes = physics.opening_corners(table)
+    assert np.all(changes != 0.0)
+    s = np.linspace(-0.2, 1.2, 1401)
+    corners = np.sum(changes[:, None] * np.maximum(s[None, :] - knots[:, None], 0.0), axis=0)
+    np.testing.assert_allclose(corners, physics.table_opening(table, s), rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("s", [-0.1, 0.0, 0.05, 0.15, 0.2, 0.6, 1.0, 1.05])
 def test_smooth_opening_slope_is_its_derivative(s):
     knots, changes = physics.opening_corners(ValveParams().table_pa)
