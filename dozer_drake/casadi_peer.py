@@ -143,9 +143,10 @@ class CasadiOcp:
         self._ubg = ca.DM(np.full(np_, self.joint_range[1]))
         self.build_time_s = time.perf_counter() - start
 
-    def solve(self, x0_model, reference, warm_start, tau_ext=0.0, pitch=0.0):
+    def solve(self, x0_model, reference, warm_start, tau_ext=0.0, pitch=0.0, box_start=None):
         """One OCP solve from the model state x0_model (pressures in MPa, see
-        prediction.model_state), warm-started from warm_start. With joint_range_constraint
+        prediction.model_state), warm-started from warm_start (the box-only NLP from
+        box_start if given, as NmpcController's programs). With joint_range_constraint
         "when_needed" the constrained NLP is solved only if the box-only plan leaves the joint
         range; `evaluations` then counts the iterations of both."""
         p = np.concatenate([np.asarray(x0_model, dtype=float).ravel(),
@@ -156,7 +157,8 @@ class CasadiOcp:
         while True:
             bounds = {"lbg": self._lbg, "ubg": self._ubg} if constrained else {}
             solver = self.solvers[constrained]
-            solution = solver(x0=np.asarray(warm_start, dtype=float), p=p, lbx=self._lbx,
+            start = warm_start if constrained or box_start is None else box_start
+            solution = solver(x0=np.asarray(start, dtype=float), p=p, lbx=self._lbx,
                               ubx=self._ubx, **bounds)
             stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))

@@ -120,6 +120,25 @@ class NmpcProblem:
         hessian += 2.0 * self.input_weight * self.difference.T @ self.difference
         return hessian + self.hessian_floor * np.eye(hessian.shape[0])
 
+    def gauss_newton_warm_start(self, inputs, steps: int) -> np.ndarray:
+        """Up to `steps` Gauss-Newton steps from `inputs` on the box-only problem, each clipped
+        to the box and kept only if it lowers the cost (set_measurement first).
+
+        A step costs one rollout and no solver iteration: the shifted plan is typically a few
+        hundred times costlier than the optimum (the new last sample enters at the large
+        weight Q q^(Np-2), where the previous plan was weighed by W); a step brings it much
+        closer for about half the cost of one of SNOPT's iterations. The solver still solves
+        the full problem from there."""
+        plan = np.clip(np.asarray(inputs, dtype=float), -1.0, 1.0)
+        for _ in range(steps):
+            cost, gradient = self.cost_and_gradient(plan)
+            step = -np.linalg.solve(self.gauss_newton_hessian(plan), gradient)
+            candidate = np.clip(plan + step, -1.0, 1.0)
+            if not self.cost(candidate) < cost:
+                break
+            plan = candidate
+        return plan
+
     def inputs_from(self, z) -> np.ndarray:
         """u = u_ws + T z."""
         return self.warm_start + self.transform @ z
@@ -249,11 +268,10 @@ class NmpcController(LeafSystem):
         self.settings = settings
         smoothing = ModelSmoothing(settings.friction_smoothing_m_s, settings.opening_smoothing,
                                    settings.limit_valve_smoothing_pa)
-        # The CasADi peer builds its own model; ours then only checks its iteration-limited
-        # plans, so the numpy backend spares the numba compile.
-        backend = "numpy" if settings.solver == "casadi-ipopt" else settings.model_backend
+        # The CasADi peer builds its own model; ours gives it the same warm start and checks
+        # its iteration-limited plans.
         self.model = PredictionModel(model_params, settings.sample_time_s, settings.substeps,
-                                     smoothing, backend)
+                                     smoothing, settings.model_backend)
         self.problem = NmpcProblem(self.model, settings, joint_range)
         # Both programs, built once: solving without the joint-range constraint first is exact
         # when its plan stays inside the range (the constraint is then inactive), and it spares
@@ -288,27 +306,30 @@ class NmpcController(LeafSystem):
         inexact = constrained = False
         if np.all(np.isfinite(state)) and np.all(np.isfinite(reference)):
             self.model.tau_ext_n_m = float(tau_ext)
+            x0 = model_state(*state)
             try:
+                # The box-only program starts from the refined shifted plan, the program with
+                # the joint-range constraint from the shifted plan itself.
+                self.problem.set_measurement(x0, reference)
+                start_plan = self.problem.gauss_newton_warm_start(
+                    warm, self.settings.warm_start_gauss_newton_steps)
                 if self._peer is not None:
                     plan, success, status, cost, evaluations = self._peer.solve(
-                        model_state(*state), reference, warm, float(tau_ext),
-                        self.model.body_pitch_rad)
+                        x0, reference, warm, float(tau_ext), self.model.body_pitch_rad,
+                        box_start=start_plan)
                     self.problem.evaluations = evaluations
                     finite = bool(np.all(np.isfinite(plan)))
                     success = success and finite
                     if not success and finite and status == "Maximum_Iterations_Exceeded":
-                        self.problem.set_measurement(model_state(*state), reference)
                         inexact = self._improves(np.clip(plan, -1.0, 1.0), warm)
                 else:
-                    self.problem.set_problem(model_state(*state), reference, warm)
                     constrained = self.settings.joint_range_constraint == "always"
+                    self.problem.set_problem(x0, reference, warm if constrained else start_plan)
                     plan, success, status, cost, inexact = self._solve_program(constrained, warm)
                     if not constrained and not self.problem.within_joint_range(
                             np.clip(plan, -1.0, 1.0)):
                         constrained = True
-                        # From the warm start again, as with "always" (a restart may have moved
-                        # the preconditioner's point).
-                        self.problem.set_problem(model_state(*state), reference, warm)
+                        self.problem.set_problem(x0, reference, warm)
                         plan, success, status, cost, inexact = self._solve_program(True, warm)
             except (RuntimeError, np.linalg.LinAlgError) as error:  # must not stop the machine
                 status = f"exception: {error}"

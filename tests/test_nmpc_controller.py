@@ -228,6 +228,29 @@ def test_preconditioner_refresh_keeps_the_solution(name, x0, reference, inputs):
     np.testing.assert_allclose(plan_3, plan_0, atol=1e-3)
 
 
+@pytest.mark.parametrize("name, x0, reference, inputs", PROBLEMS)
+def test_gauss_newton_warm_start_lowers_the_cost_inside_the_box(name, x0, reference, inputs):
+    """Each accepted step lowers the cost of eq. (15) and keeps u in [-1, 1]; no steps return
+    the (clipped) plan itself; the first step is the Gauss-Newton step, clipped, when it
+    lowers the cost."""
+    problem = NmpcController(P, SETTINGS, JOINT_RANGE).problem
+    problem.set_measurement(x0, reference)
+    start = np.clip(inputs, -1.0, 1.0)
+    np.testing.assert_array_equal(problem.gauss_newton_warm_start(inputs, 0), start)
+    costs = [problem.cost(start)]
+    for steps in (1, 2, 3):
+        plan = problem.gauss_newton_warm_start(inputs, steps)
+        assert np.all(np.abs(plan) <= 1.0)
+        costs.append(problem.cost(plan))
+    assert costs == sorted(costs, reverse=True)
+    cost, gradient = problem.cost_and_gradient(start)
+    newton = np.clip(start - np.linalg.solve(problem.gauss_newton_hessian(start), gradient),
+                     -1.0, 1.0)
+    if problem.cost(newton) < cost:
+        np.testing.assert_allclose(problem.gauss_newton_warm_start(inputs, 1), newton)
+        assert costs[1] < costs[0]
+
+
 def test_solve_record_counts_and_times_the_rollouts():
     """cost_evaluations is the number of prediction-model rollouts the solve ran, and model_ms
     their wall time, which lies inside the solve's own."""
