@@ -24,7 +24,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from dozer_drake import parameters, physics, prediction
+from dozer_drake import nmpc, parameters, physics, prediction
 from dozer_drake.parameters import MachineParams
 
 _PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "_smooth_ramp_slope",
@@ -68,7 +68,8 @@ def _drop_stale_cache() -> None:
     """numba's disk cache does not notice a change in a function's callees, so a kernel cached
     before an edit of physics.py would silently run the old equations. The cache is dropped
     whenever any source it was compiled from changes (a digest kept beside it)."""
-    sources = [physics.__file__, prediction.__file__, parameters.__file__, __file__]
+    sources = [physics.__file__, prediction.__file__, parameters.__file__, nmpc.__file__,
+               __file__]
     digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in sources)).hexdigest()
     folder = Path(__file__).parent / "__pycache__"
     stamp = folder / "numba_sources.sha256"
@@ -112,6 +113,8 @@ def _compile_namespace() -> dict:
 
 _drop_stale_cache()
 _NAMESPACE = _compile_namespace()
+compiled_tracking_cost = numba.njit(**_JIT)(nmpc.tracking_cost_and_gradient)
+"""nmpc.tracking_cost_and_gradient, compiled."""
 _lumped_jacobian = _NAMESPACE["lumped_jacobian"]
 _axpy = _NAMESPACE["_axpy"]
 _rk4_combine = _NAMESPACE["rk4_combine"]

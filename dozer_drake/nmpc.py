@@ -59,6 +59,29 @@ class SolveLog:
         return np.array([getattr(r, name) for r in self.records], dtype=float)
 
 
+def tracking_cost_and_gradient(theta, theta_sensitivity, reference, inputs, error_weights,
+                               input_weight, gradient):
+    """J of eq. (15) as NmpcProblem states it, from the predicted theta_1..theta_Np and their
+    derivatives d theta_k / d u_j; dJ/du is written into `gradient`. Plain loops, so that the
+    compiled backend runs this same code (dozer_drake.compiled): numpy's small-array calls
+    cost 10 us an evaluation, a fifth of the rollout's own time."""
+    horizon, nc = theta_sensitivity.shape
+    cost = 0.0
+    for j in range(nc):
+        gradient[j] = 0.0
+    for k in range(horizon):
+        weighted_error = error_weights[k] * (reference[k] - theta[k])
+        cost += weighted_error * (reference[k] - theta[k])
+        for j in range(nc):
+            gradient[j] -= 2.0 * weighted_error * theta_sensitivity[k, j]
+    for n in range(nc - 1):  # R (u_n - u_{n+1})^2; the held u_{Nc-1} adds no move
+        move = inputs[n] - inputs[n + 1]
+        cost += input_weight * move * move
+        gradient[n] += 2.0 * input_weight * move
+        gradient[n + 1] -= 2.0 * input_weight * move
+    return cost
+
+
 class NmpcProblem:
     """Single-shooting OCP of eqs. (13)-(15) over the Nc inputs u_0..u_{Nc-1}.
 
@@ -98,6 +121,15 @@ class NmpcProblem:
         self.reference = np.zeros(np_)
         self.evaluations = 0
         self.model_seconds = 0.0
+        self._tracking_cost = tracking_cost_and_gradient
+        if model.backend == "numba":
+            from dozer_drake.compiled import compiled_tracking_cost
+
+            self._tracking_cost = compiled_tracking_cost
+            # Compile (or load from the disk cache) now, not inside the first timed solve.
+            compiled_tracking_cost(self.reference, np.zeros((np_, nc)), self.reference,
+                                   np.zeros(nc), self.error_weights, self.input_weight,
+                                   np.zeros(nc))
         self._cache_key, self._cache = None, None
 
     def set_measurement(self, x0, reference) -> None:
@@ -151,18 +183,18 @@ class NmpcProblem:
             states, sens = self.model.rollout_with_sensitivity(
                 self.x0, inputs, self.settings.prediction_horizon)
             self.model_seconds += time.perf_counter() - start
-            self._cache_key, self._cache = key, (states[:, 0], sens[:, 0, :])
+            self._cache_key = key
+            self._cache = (np.ascontiguousarray(states[:, 0]),
+                           np.ascontiguousarray(sens[:, 0, :]))
             self.evaluations += 1
         return self._cache
 
     def cost_and_gradient(self, inputs):
-        inputs = np.asarray(inputs, dtype=float)
+        inputs = np.ascontiguousarray(inputs, dtype=float)
         theta, sens = self.trajectory(inputs)
-        error = self.reference - theta
-        moves = self.difference @ inputs
-        cost = self.error_weights @ error**2 + self.input_weight * moves @ moves
-        gradient = (-2.0 * (self.error_weights * error) @ sens
-                    + 2.0 * self.input_weight * self.difference.T @ moves)
+        gradient = np.empty(inputs.size)
+        cost = self._tracking_cost(theta, sens, self.reference, inputs, self.error_weights,
+                                   self.input_weight, gradient)
         return float(cost), gradient
 
     def cost(self, inputs) -> float:

@@ -251,6 +251,29 @@ def test_gauss_newton_warm_start_lowers_the_cost_inside_the_box(name, x0, refere
         assert costs[1] < costs[0]
 
 
+def test_compiled_tracking_cost_equals_the_python_one_and_numpy_algebra():
+    """The compiled twin runs the same loops as nmpc.tracking_cost_and_gradient; both equal
+    the cost and gradient written in matrix form, J = e^T W e + R |D u|^2 with e = ref -
+    theta, dJ/du = -2 S^T W e + 2 R D^T D u."""
+    from dozer_drake.compiled import compiled_tracking_cost
+    from dozer_drake.nmpc import tracking_cost_and_gradient
+
+    rng = np.random.default_rng(3)
+    theta, reference = rng.normal(size=NP), rng.normal(size=NP)
+    sens, inputs = rng.normal(size=(NP, NC)), rng.uniform(-1.0, 1.0, NC)
+    weights, input_weight = rng.uniform(0.5, 2.0, NP), 0.3
+    error = reference - theta
+    moves = -np.diff(inputs)  # u_n - u_{n+1}
+    expected_cost = weights @ error**2 + input_weight * moves @ moves
+    d = np.eye(NC)[:-1] - np.eye(NC)[1:]
+    expected_gradient = -2.0 * sens.T @ (weights * error) + 2.0 * input_weight * d.T @ d @ inputs
+    for function in (tracking_cost_and_gradient, compiled_tracking_cost):
+        gradient = np.empty(NC)
+        cost = function(theta, sens, reference, inputs, weights, input_weight, gradient)
+        assert cost == pytest.approx(expected_cost, rel=1e-13)
+        np.testing.assert_allclose(gradient, expected_gradient, rtol=1e-12, atol=1e-13)
+
+
 def test_solve_record_counts_and_times_the_rollouts():
     """cost_evaluations is the number of prediction-model rollouts the solve ran, and model_ms
     their wall time, which lies inside the solve's own."""
