@@ -305,8 +305,18 @@ def ratio_lines(rows: list[dict], config: str = "casadi-ipopt",
     for name in dict.fromkeys(r["scenario"] for r in rows):
         by_config = {r["config"]: r for r in rows if r["scenario"] == name}
         if config in by_config and baseline in by_config:
-            ratio = by_config[config]["solve_ms_median"] / by_config[baseline]["solve_ms_median"]
-            lines.append(f"{name}: median solve time {config} / {baseline} = {ratio:.1f}")
+            peer, ours = by_config[config], by_config[baseline]
+            ratio = peer["solve_ms_median"] / ours["solve_ms_median"]
+            # Repeat by repeat: the two ran back to back, so the machine's slow drifts cancel.
+            paired = [p["solve_ms_median"] / o["solve_ms_median"]
+                      for p, o in zip(peer["per_run"], ours["per_run"])]
+            peer["solve_ms_median_ratio"] = ratio
+            peer["solve_ms_median_ratio_per_repeat"] = paired
+            line = f"{name}: median solve time {config} / {baseline} = {ratio:.1f}"
+            if len(paired) > 1:
+                line += (f" (repeat by repeat: {', '.join(f'{r:.1f}' for r in paired)}; "
+                         f"median {np.median(paired):.1f})")
+            lines.append(line)
     return lines
 
 

@@ -1,0 +1,70 @@
+"""`python -m dozer_drake.bench` on a short scenario: the JSON rows it writes, their statistics
+against the runs they summarise, the same-run ratio to the CasADi peer, and the solver floor."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dozer_drake import bench
+
+pytest.importorskip("casadi")
+
+SHORT = """
+name: short_bench
+duration_s: 0.6
+controller: nmpc
+start_on_reference: true
+reference:
+  domain: time
+  at: [0.0, 0.1, 0.6]
+  elevation_m: [0.03, 0.03, 0.0]
+"""
+
+REQUIRED = ("scenario", "config", "solve_ms_median", "solve_ms_p99", "solve_ms_max",
+            "world_error_max_m", "world_error_rms_m", "failures", "realtime_factor")
+
+
+@pytest.fixture(scope="module")
+def rows(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bench")
+    scenario_file = folder / "short_bench.yaml"
+    scenario_file.write_text(SHORT)
+    json_file = folder / "rows.json"
+    assert bench.main(["--scenarios", str(scenario_file), "--configs", "drake-snopt",
+                       "casadi-ipopt", "--repeats", "2", "--json", str(json_file)]) == 0
+    return json.loads(json_file.read_text())
+
+
+def test_rows_have_the_issue_keys_and_summarise_their_runs(rows):
+    assert [r["config"] for r in rows] == ["drake-snopt", "casadi-ipopt"]
+    for row in rows:
+        assert all(row[key] is not None for key in REQUIRED)
+        assert row["scenario"] == "short_bench" and row["repeats"] == 2
+        assert row["solves"] == 15  # t = 0, 0.04, ..., 0.56
+        for key in ("solve_ms_median", "solve_ms_max", "world_error_max_m", "realtime_factor"):
+            assert row[key] == pytest.approx(np.median([run[key] for run in row["per_run"]]))
+        assert row["solve_ms_median"] <= row["solve_ms_p99"] <= row["solve_ms_max"]
+        assert row["failures"] == 0
+        assert row["world_error_rms_m"] <= row["world_error_max_m"] < 2e-3
+
+
+def test_peer_solves_the_same_problem_and_its_ratio_is_measured_in_the_same_run(rows):
+    ours, peer = rows
+    assert peer["world_error_max_m"] == pytest.approx(ours["world_error_max_m"], abs=1e-6)
+    assert peer["edge_dz_vs_snopt_max_m"] < 1e-6
+    assert ours["edge_dz_vs_snopt_max_m"] == 0.0
+    assert peer["solve_ms_median_ratio"] == pytest.approx(
+        peer["solve_ms_median"] / ours["solve_ms_median"])
+    paired = [p["solve_ms_median"] / o["solve_ms_median"]
+              for p, o in zip(peer["per_run"], ours["per_run"])]
+    np.testing.assert_allclose(peer["solve_ms_median_ratio_per_repeat"], paired)
+    assert 0.0 <= ours["model_time_share"] <= 1.0 and peer["model_time_share"] < 0.1
+
+
+def test_solver_floor_counts_snopts_evaluations():
+    """On its quadratic SNOPT needs a handful of evaluations, each costing at least the
+    10 us callback."""
+    floor = bench.solver_floor(solves=20)
+    assert 2 <= floor["evaluations_mean"] <= 30
+    assert floor["ms_per_evaluation"] > 0.005
