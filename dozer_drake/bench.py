@@ -309,7 +309,7 @@ def ratio_lines(rows: list[dict], config: str = "casadi-ipopt",
             ratio = peer["solve_ms_median"] / ours["solve_ms_median"]
             # Repeat by repeat: the two ran back to back, so the machine's slow drifts cancel.
             paired = [p["solve_ms_median"] / o["solve_ms_median"]
-                      for p, o in zip(peer["per_run"], ours["per_run"])]
+                      for p, o in zip(peer["per_run"], ours["per_run"], strict=True)]
             peer["solve_ms_median_ratio"] = ratio
             peer["solve_ms_median_ratio_per_repeat"] = paired
             line = f"{name}: median solve time {config} / {baseline} = {ratio:.1f}"

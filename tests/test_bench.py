@@ -57,7 +57,7 @@ def test_peer_solves_the_same_problem_and_its_ratio_is_measured_in_the_same_run(
     assert peer["solve_ms_median_ratio"] == pytest.approx(
         peer["solve_ms_median"] / ours["solve_ms_median"])
     paired = [p["solve_ms_median"] / o["solve_ms_median"]
-              for p, o in zip(peer["per_run"], ours["per_run"])]
+              for p, o in zip(peer["per_run"], ours["per_run"], strict=True)]
     np.testing.assert_allclose(peer["solve_ms_median_ratio_per_repeat"], paired)
     assert 0.0 <= ours["model_time_share"] <= 1.0 and peer["model_time_share"] < 0.1
 
