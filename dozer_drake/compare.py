@@ -85,7 +85,7 @@ def run_comparison(names: list[str], out: Path, progress: bool = True) -> list[d
 
 
 def markdown_table(rows: list[dict]) -> str:
-    head = ("| scenario | variant | max |e| (mm) | RMS (mm) | max after 1 s (mm) | "
+    head = ("| scenario | variant | max abs error (mm) | RMS (mm) | max after 1 s (mm) | "
             "max last 2 s (mm) | max / paper's | preview pitch error (mrad) | solve median "
             "(ms) | failures |\n|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
