@@ -9,7 +9,7 @@ RK4 stage with the analytic Jacobian `prediction.lumped_jacobian` (built from th
 functions' `*_slope` twins). The numpy backend (`PredictionModel(backend="numpy")`) computes the
 same derivatives by complex-step differentiation instead: two independent methods, which the
 tests compare to 1e-9. Compiled code is cached on disk (numba's cache), so only the first run
-on a machine pays the compile time.
+on a machine pays the compile time (about 10 s; loading the cache takes about 0.5 s).
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ _PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "_smooth_ramp_sl
             "cylinder_length", "moment_arm", "moment_arm_slope", "piston_position",
             "joint_torque", "gravity_torque", "joint_acceleration"]
 _PREDICTION = ["lumped_rates", "lumped_dynamics", "lumped_jacobian", "_axpy", "rk4_combine"]
-_NOT_INLINED = {"lumped_jacobian"}
 _PROPERTIES = {parameters.ValveParams: ["flow_coefficient_m3_s_sqrt_pa"],
                parameters.CylinderParams: ["area_a_m2", "area_b_m2"],
                parameters.ArmParams: []}
@@ -99,15 +98,14 @@ def _compile_namespace() -> dict:
     namespace = module.__dict__
     namespace.update({"np": np, "GRAVITY_M_S2": parameters.GRAVITY_M_S2,
                       "PA_PER_MPA": prediction.PA_PER_MPA})
-    # The small physics functions are inlined into the model's dynamics (numba's IR inlining
-    # removes the call and reference-counting overhead: 4x faster); the dynamics and the RK4
-    # step stay functions of their own, or the kernel grows too large to compile quickly.
+    # Every twin is inlined where it is called (numba's IR inlining removes the call, the
+    # copying of the parameter namedtuples and reference counting: 4x faster on the physics
+    # functions); `_rollout_forward` keeps the kernel small by calling the Jacobian once.
     for module, names in ((physics, _PHYSICS), (prediction, _PREDICTION)):
         for name in names:
             function = getattr(module, name)
             twin = types.FunctionType(function.__code__, namespace, name, function.__defaults__)
-            inline = "never" if name in _NOT_INLINED else "always"
-            namespace[name] = numba.njit(inline=inline, **_JIT)(twin)
+            namespace[name] = numba.njit(inline="always", **_JIT)(twin)
     return namespace
 
 
@@ -128,7 +126,7 @@ def _shift(sens, a, k_sens, out, columns):
             out[i, j] = sens[i, j] + a * k_sens[i, j]
 
 
-@numba.njit(**_JIT)
+@numba.njit(inline="always", **_JIT)
 def _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k_sens):
     """One RK4 stage: the rates at x and their sensitivities k_sens = A sens + B e_index, over
     the columns 0..index (the inputs after u_index have not acted yet: theirs are zero)."""
@@ -149,29 +147,44 @@ def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pi
                      sens_out, work):
     """RK4 rollout with forward sensitivities d x / d u_j propagated stage by stage through the
     analytic Jacobian (`prediction.lumped_jacobian`): real arithmetic, no allocation.
-    work holds scratch arrays: jac (6 x 7) then sens, s_stage, k1..k4 (6 x nc each)."""
+    work holds scratch arrays: jac (6 x 7) then sens, s_stage, k1..k4 (6 x nc each).
+
+    The four stages run as one loop over a single call of `_stage`, inlined: inlining saves
+    passing the parameter namedtuples on every call (a fifth of the rollout's time), and a
+    single call site keeps the kernel small enough to compile in seconds."""
     nc = inputs.shape[0]
     jac = work[0, :, :7]
     sens, s_stage = work[1, :, :nc], work[2, :, :nc]
-    k1, k2, k3, k4 = work[3, :, :nc], work[4, :, :nc], work[5, :, :nc], work[6, :, :nc]
+    k_stages = work[3:7, :, :nc]  # the stages' sensitivity rates k1..k4
     sens[:, :] = 0.0
     x = (x0[0], x0[1], x0[2], x0[3], x0[4], x0[5])
     h = step
+    offsets = (0.0, 0.5 * h, 0.5 * h, h)  # RK4 stage i evaluates at x + offsets[i] f_{i-1}
     for k in range(horizon):
         index = min(k, nc - 1)
         columns = index + 1
         u = inputs[index]
         for _ in range(substeps):
-            f1 = _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k1)
-            _shift(sens, 0.5 * h, k1, s_stage, columns)
-            f2 = _stage(constants, _axpy(x, 0.5 * h, f1), u, tau_ext, pitch, s_stage, index, jac,
-                        k2)
-            _shift(sens, 0.5 * h, k2, s_stage, columns)
-            f3 = _stage(constants, _axpy(x, 0.5 * h, f2), u, tau_ext, pitch, s_stage, index, jac,
-                        k3)
-            _shift(sens, h, k3, s_stage, columns)
-            f4 = _stage(constants, _axpy(x, h, f3), u, tau_ext, pitch, s_stage, index, jac, k4)
+            f1 = f2 = f3 = f4 = rates = x
+            for i_stage in range(4):
+                if i_stage == 0:
+                    x_stage = x
+                    s_stage[:, :columns] = sens[:, :columns]
+                else:
+                    x_stage = _axpy(x, offsets[i_stage], rates)
+                    _shift(sens, offsets[i_stage], k_stages[i_stage - 1], s_stage, columns)
+                rates = _stage(constants, x_stage, u, tau_ext, pitch, s_stage, index, jac,
+                               k_stages[i_stage])
+                if i_stage == 0:
+                    f1 = rates
+                elif i_stage == 1:
+                    f2 = rates
+                elif i_stage == 2:
+                    f3 = rates
+                else:
+                    f4 = rates
             x = _rk4_combine(x, h, f1, f2, f3, f4)
+            k1, k2, k3, k4 = k_stages[0], k_stages[1], k_stages[2], k_stages[3]
             for i in range(6):
                 for j in range(columns):
                     sens[i, j] += h / 6.0 * (k1[i, j] + 2.0 * k2[i, j] + 2.0 * k3[i, j]
