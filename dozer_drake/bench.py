@@ -180,7 +180,7 @@ def solver_floor(solves: int = 300, control_horizon: int = 5) -> dict:
     Gauss-Newton preconditioning aims at) plus a small quartic term, so that SNOPT's
     quasi-Newton method has something to learn. The cost costs about 10 us, so this is the
     floor that Drake + SNOPT put under a solve, whatever the prediction model costs:
-    median ms per solve, cost evaluations per solve, and their ratio."""
+    median ms per solve (the best of 5 batches), cost evaluations per solve, and their ratio."""
     from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
     from pydrake.solvers import MathematicalProgram, SnoptSolver
 
@@ -203,16 +203,19 @@ def solver_floor(solves: int = 300, control_horizon: int = 5) -> dict:
                              np.ones(control_horizon), z)
     prog.AddCost(cost, vars=z)
     solver, options = make_solver(Nmpc(solver="snopt"))
-    times, counts = [], []
-    for _ in range(solves):
-        evaluations[0] = 0
-        start = time.perf_counter()
-        result = solver.Solve(prog, np.zeros(control_horizon), options)
-        times.append(time.perf_counter() - start)
-        counts.append(evaluations[0])
+    batch_medians, counts = [], []
+    for _ in range(5):  # a floor: the best of 5 batch medians (the machine's speed drifts)
+        times = []
+        for _ in range(max(1, solves // 5)):
+            evaluations[0] = 0
+            start = time.perf_counter()
+            result = solver.Solve(prog, np.zeros(control_horizon), options)
+            times.append(time.perf_counter() - start)
+            counts.append(evaluations[0])
+        batch_medians.append(np.median(times))
     if not (isinstance(solver, SnoptSolver) and result.is_success()):
         raise RuntimeError("solver_floor: SNOPT did not solve its quadratic")
-    median_ms = 1e3 * float(np.median(times))
+    median_ms = 1e3 * float(np.min(batch_medians))
     return {"solve_ms_median": median_ms, "evaluations_mean": float(np.mean(counts)),
             "ms_per_evaluation": median_ms / float(np.median(counts))}
 
