@@ -80,6 +80,16 @@ def step_function(model: PredictionModel) -> ca.Function:
                        ["x", "u", "tau_ext", "pitch"], ["x_next"])
 
 
+def nlpsol_options(settings) -> dict:
+    """The options of the peer's CasADi nlpsol and its IPOPT."""
+    return {
+        "ipopt": {"print_level": 0, "sb": "yes", "tol": settings.optimality_tolerance,
+                  "max_iter": settings.max_iterations, "hessian_approximation": "exact"},
+        "print_time": False,
+        "error_on_fail": False,
+    }
+
+
 class CasadiOcp:
     """Eqs. (13)-(15) as a CasADi NLP solved by IPOPT (exact Hessian), built once.
 
@@ -124,13 +134,7 @@ class CasadiOcp:
         self.cost_function = ca.Function("cost", [u, x0, reference, tau_ext, pitch], [cost],
                                          ["u", "x0", "reference", "tau_ext", "pitch"], ["cost"])
         parameters = ca.vertcat(x0, reference, tau_ext, pitch)
-        options = {
-            "ipopt": {"print_level": 0, "sb": "yes", "tol": settings.optimality_tolerance,
-                      "max_iter": settings.max_iterations,
-                      "hessian_approximation": "exact"},
-            "print_time": False,
-            "error_on_fail": False,
-        }
+        options = nlpsol_options(settings)
         # With and without the joint-range constraint, as NmpcController's programs
         # (Nmpc.joint_range_constraint), so that both sides solve alike.
         self.solvers = {

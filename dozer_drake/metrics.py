@@ -15,6 +15,7 @@ from importlib import metadata
 import numpy as np
 
 from dozer_drake import kinematics
+from dozer_drake.nmpc import solver_options as nmpc_solver_options
 from dozer_drake.previewer import DesiredElevation
 from dozer_drake.simulation import SimulationResult
 
@@ -36,6 +37,8 @@ METRIC_NOTES = {
                       "applied",
     "solver_failures": "solves whose result was not used (solver failure, non-finite "
                        "solution or exception): the shifted previous plan was applied",
+    "solver_options": "every option the NMPC's solver was given (Drake SolverOptions by "
+                      "solver, or the CasADi peer's nlpsol options)",
     "model_time_share": "share of the NMPC's solve time spent in the prediction model's "
                         "rollouts (values and sensitivities); the rest is the solver, Drake's "
                         "MathematicalProgram and the Python callbacks",
@@ -136,7 +139,9 @@ def solve_metrics(result: SimulationResult) -> dict:
         "solver_failures": int(log.failures),
         "solver_inexact": int(log.inexact),
         "solver_statuses": dict(sorted(statuses.items())),
-        "model_time_share": float(np.sum(log.array("model_ms")) / np.sum(wall_ms)),
+        "solver_options": "every option the NMPC's solver was given (Drake SolverOptions by "
+                      "solver, or the CasADi peer's nlpsol options)",
+    "model_time_share": float(np.sum(log.array("model_ms")) / np.sum(wall_ms)),
         "joint_constrained_solves": int(np.sum(log.array("joint_constrained"))),
     }
 
@@ -170,6 +175,7 @@ def compute_metrics(result: SimulationResult) -> dict:
     metrics = {
         "scenario": scenario.name,
         "solver": scenario.nmpc.solver if nmpc else None,
+        "solver_options": nmpc_solver_options(scenario.nmpc) if nmpc else None,
         "controller": scenario.controller,
         "reference_domain": scenario.reference.domain if nmpc else None,
         "world_error_max_m": _max_abs(e_world),

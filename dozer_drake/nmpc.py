@@ -272,6 +272,15 @@ def make_solver(settings, iteration_limit: int | None = None):
     return solver, options
 
 
+def solver_options(settings) -> dict:
+    """Every option the NMPC's solver is given, by solver name, for the run's records."""
+    if settings.solver == "casadi-ipopt":
+        from dozer_drake.casadi_peer import nlpsol_options
+
+        return {"casadi-nlpsol": nlpsol_options(settings)}
+    return make_solver(settings)[1].options
+
+
 class NmpcController(LeafSystem):
     """Periodic NMPC at Ts with a zero-order-hold output.
 

@@ -45,6 +45,12 @@ def test_run_writes_every_output(run_folder):
     metrics = json.loads((run_folder / "metrics.json").read_text())
     assert all(key in metrics for key in REQUIRED_KEYS)
     assert metrics["solver"] == "ipopt" and metrics["scenario"] == "short"
+    # The solver's options as given, from the run's own settings.
+    scenario = load_scenario(filename=str(run_folder / "scenario.yaml"))
+    ipopt = metrics["solver_options"]["IPOPT"]
+    assert ipopt["max_iter"] == scenario.nmpc.max_iterations
+    assert ipopt["tol"] == scenario.nmpc.optimality_tolerance
+    assert ipopt["hessian_approximation"] == "limited-memory"
 
 
 def test_written_scenario_runs_again_and_records_the_override(run_folder):
