@@ -139,9 +139,7 @@ def solve_metrics(result: SimulationResult) -> dict:
         "solver_failures": int(log.failures),
         "solver_inexact": int(log.inexact),
         "solver_statuses": dict(sorted(statuses.items())),
-        "solver_options": "every option the NMPC's solver was given (Drake SolverOptions by "
-                      "solver, or the CasADi peer's nlpsol options)",
-    "model_time_share": float(np.sum(log.array("model_ms")) / np.sum(wall_ms)),
+        "model_time_share": float(np.sum(log.array("model_ms")) / np.sum(wall_ms)),
         "joint_constrained_solves": int(np.sum(log.array("joint_constrained"))),
     }
 

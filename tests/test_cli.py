@@ -47,7 +47,7 @@ def test_run_writes_every_output(run_folder):
     assert metrics["solver"] == "ipopt" and metrics["scenario"] == "short"
     # The solver's options as given, from the run's own settings.
     scenario = load_scenario(filename=str(run_folder / "scenario.yaml"))
-    ipopt = metrics["solver_options"]["IPOPT"]
+    ipopt = metrics["solver_options"]["Ipopt"]
     assert ipopt["max_iter"] == scenario.nmpc.max_iterations
     assert ipopt["tol"] == scenario.nmpc.optimality_tolerance
     assert ipopt["hessian_approximation"] == "limited-memory"
