@@ -274,6 +274,21 @@ def test_compiled_tracking_cost_equals_the_python_one_and_numpy_algebra():
         np.testing.assert_allclose(gradient, expected_gradient, rtol=1e-12, atol=1e-13)
 
 
+def test_numpy_backend_solves_like_the_compiled_one():
+    """The reference backend (complex-step sensitivities, the cost in Python) reaches the
+    compiled backend's plan from the same measurement."""
+    theta0 = 0.05
+    state, reference = _holding_state_pa(theta0), np.linspace(theta0, theta0 - 0.01, NP)
+    plans = []
+    for backend in ("numba", "numpy"):
+        settings = dataclasses.replace(SETTINGS, model_backend=backend)
+        plan, record = NmpcController(P, settings, JOINT_RANGE).solve(
+            0.0, state, reference, 0.0, np.zeros(NC))
+        assert record.success
+        plans.append(plan)
+    np.testing.assert_allclose(plans[1], plans[0], atol=1e-6)
+
+
 def test_solve_record_counts_and_times_the_rollouts():
     """cost_evaluations is the number of prediction-model rollouts the solve ran, and model_ms
     their wall time, which lies inside the solve's own."""
