@@ -60,7 +60,8 @@ DEFAULT_CONFIGS = ("drake-snopt", "drake-ipopt", "casadi-ipopt")
 BASELINE = "drake-snopt"
 
 STAT_KEYS = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
-             "iterations_mean", "model_time_share", "failures", "inexact", "setup_s", "wall_s",
+             "iterations_mean", "model_time_share", "rollout_us_median", "failures", "inexact",
+             "setup_s", "wall_s",
              "realtime_factor",
              "world_error_max_m", "world_error_rms_m", "edge_dz_vs_snopt_max_m")
 
@@ -121,7 +122,7 @@ def run_statistics(result, setup_s: float) -> dict:
     return {
         **{key: solves[key] for key in ("solves", "solve_ms_median", "solve_ms_p95",
                                         "solve_ms_p99", "solve_ms_max", "iterations_mean",
-                                        "model_time_share")},
+                                        "model_time_share", "rollout_us_median")},
         "failures": solves["solver_failures"],
         "inexact": solves["solver_inexact"],
         "setup_s": float(setup_s),
@@ -276,6 +277,10 @@ def _mm(value):
     return "-" if value is None else f"{1e3 * value:.3f}"
 
 
+def _us(value):
+    return "-" if value is None else f"{value:.0f}"
+
+
 def _um(value):
     return "-" if value is None else f"{1e6 * value:.3f}"
 
@@ -283,7 +288,8 @@ def _um(value):
 def format_table(rows: list[dict]) -> str:
     """The rows as a fixed-width table (times in ms, errors in mm, edge differences in um)."""
     header = (f"{'scenario':<11} {'config':<18} {'solves':>6} {'med ms':>8} {'p95 ms':>8} "
-              f"{'p99 ms':>8} {'max ms':>8} {'it/sol':>7} {'model':>5} {'fail':>4} {'inex':>4} "
+              f"{'p99 ms':>8} {'max ms':>8} {'it/sol':>7} {'model':>5} {'us/rol':>6} "
+              f"{'fail':>4} {'inex':>4} "
               f"{'setup s':>7} "
               f"{'wall s':>7} {'RTF':>6} {'err max mm':>10} {'err rms mm':>10} "
               f"{'dz vs snopt um':>14}")
@@ -293,7 +299,8 @@ def format_table(rows: list[dict]) -> str:
             f"{r['scenario']:<11} {r['config']:<18} {r['solves']:>6d} "
             f"{r['solve_ms_median']:>8.2f} {r['solve_ms_p95']:>8.2f} {r['solve_ms_p99']:>8.2f} "
             f"{r['solve_ms_max']:>8.2f} {r['iterations_mean']:>7.1f} "
-            f"{100 * r['model_time_share']:>4.0f}% {r['failures']:>4d} "
+            f"{100 * r['model_time_share']:>4.0f}% {_us(r['rollout_us_median']):>6} "
+            f"{r['failures']:>4d} "
             f"{r['inexact']:>4d} "
             f"{r['setup_s']:>7.2f} {r['wall_s']:>7.2f} {r['realtime_factor']:>6.3f} "
             f"{_mm(r['world_error_max_m']):>10} {_mm(r['world_error_rms_m']):>10} "
@@ -385,7 +392,7 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(f"median over {args.repeats} run(s) per configuration; it/sol = rollouts per solve "
           "(drake-*) or IPOPT iterations per solve (casadi-ipopt); model = share of the solve "
-          "time in the prediction model's rollouts (drake-*)")
+          "time in the prediction model's rollouts, us/rol = one rollout's time (drake-*)")
     print(format_table(rows))
     for line in ratio_lines(rows):
         print(line)

@@ -39,6 +39,9 @@ METRIC_NOTES = {
                        "solution or exception): the shifted previous plan was applied",
     "solver_options": "every option the NMPC's solver was given (Drake SolverOptions by "
                       "solver, or the CasADi peer's nlpsol options)",
+    "rollout_us_median": "median over the solves of model_ms / cost_evaluations: the wall "
+                         "time of one prediction-model rollout with its sensitivities (us; "
+                         "Drake solvers only)",
     "model_time_share": "share of the NMPC's solve time spent in the prediction model's "
                         "rollouts (values and sensitivities); the rest is the solver, Drake's "
                         "MathematicalProgram and the Python callbacks",
@@ -111,12 +114,22 @@ def _range(values: np.ndarray) -> list[float]:
     return [float(np.min(values)), float(np.max(values))]
 
 
+def _rollout_us_median(log) -> float | None:
+    """Median over the solves of their mean rollout time (us); None without rollouts."""
+    evaluations = log.array("cost_evaluations")
+    timed = (evaluations > 0) & (log.array("model_ms") > 0)
+    if not np.any(timed):
+        return None
+    return float(np.median(1e3 * log.array("model_ms")[timed] / evaluations[timed]))
+
+
 def solve_metrics(result: SimulationResult) -> dict:
     """NMPC solve statistics; every value None for the test law (or a run without solves)."""
     keys = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
             "solve_ms_mean",
             "iterations_mean", "cost_evaluations_mean", "cost_evaluations_max",
             "solver_failures", "solver_inexact", "solver_statuses", "model_time_share",
+            "rollout_us_median",
             "joint_constrained_solves")
     log = result.solve_log
     if log is None or not log.records:
@@ -140,6 +153,9 @@ def solve_metrics(result: SimulationResult) -> dict:
         "solver_inexact": int(log.inexact),
         "solver_statuses": dict(sorted(statuses.items())),
         "model_time_share": float(np.sum(log.array("model_ms")) / np.sum(wall_ms)),
+        # The peer's cost_evaluations count IPOPT iterations, not rollouts.
+        "rollout_us_median": (None if result.scenario.nmpc.solver == "casadi-ipopt"
+                              else _rollout_us_median(log)),
         "joint_constrained_solves": int(np.sum(log.array("joint_constrained"))),
     }
 

@@ -60,6 +60,9 @@ def test_peer_solves_the_same_problem_and_its_ratio_is_measured_in_the_same_run(
               for p, o in zip(peer["per_run"], ours["per_run"], strict=True)]
     np.testing.assert_allclose(peer["solve_ms_median_ratio_per_repeat"], paired)
     assert 0.0 <= ours["model_time_share"] <= 1.0 and peer["model_time_share"] < 0.1
+    # One rollout's time, from each solve's model_ms / rollouts: below its whole solve's.
+    assert 0.0 < 1e-3 * ours["rollout_us_median"] < ours["solve_ms_median"]
+    assert peer["rollout_us_median"] is None
 
 
 def test_solver_floor_counts_snopts_evaluations():
