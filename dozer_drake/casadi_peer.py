@@ -94,10 +94,11 @@ class CasadiOcp:
     """Eqs. (13)-(15) as a CasADi NLP solved by IPOPT (exact Hessian), built once.
 
     `solve` has NmpcController's peer signature: (x0_model, reference, warm_start, tau_ext,
-    pitch) -> (plan (Nc), success, status, cost, evaluations), where evaluations is IPOPT's
-    iteration count. `rollout_function` (x0, u, tau_ext, pitch) -> states x_1..x_Np (Np x 6) and
-    `cost_function` (u, x0, reference, tau_ext, pitch) -> J are the NLP's own expressions, for
-    tests. `build_time_s` is the wall time of the construction (graph, derivatives, solver).
+    pitch, box_start) -> (plan (Nc), success, status, cost, evaluations, constrained), where
+    evaluations is IPOPT's iteration count and constrained whether the NLP with the
+    joint-range constraint was solved. `rollout_function` (x0, u, tau_ext, pitch) -> states
+    x_1..x_Np (Np x 6) and `cost_function` (u, x0, reference, tau_ext, pitch) -> J are the
+    NLP's own expressions, for tests. `build_time_s` is the wall time of the construction (graph, derivatives, solver).
     """
 
     def __init__(self, model_params, settings, joint_range, smoothing):
@@ -171,7 +172,7 @@ class CasadiOcp:
                 break
             constrained = True
         return (plan, bool(stats["success"]), str(stats["return_status"]),
-                float(solution["f"]), iterations)
+                float(solution["f"]), iterations, constrained)
 
     def _within_joint_range(self, x0_model, plan, tau_ext, pitch) -> bool:
         theta = np.asarray(self.rollout_function(x0_model, plan, tau_ext, pitch))[:, 0]

@@ -24,7 +24,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from dozer_drake import nmpc, parameters, physics, prediction
+from dozer_drake import parameters, physics, prediction, tracking_cost
 from dozer_drake.parameters import MachineParams
 
 _PHYSICS = ["_positive_part", "_negative_part", "_smooth_ramp", "_smooth_ramp_slope",
@@ -67,8 +67,8 @@ def _drop_stale_cache() -> None:
     """numba's disk cache does not notice a change in a function's callees, so a kernel cached
     before an edit of physics.py would silently run the old equations. The cache is dropped
     whenever any source it was compiled from changes (a digest kept beside it)."""
-    sources = [physics.__file__, prediction.__file__, parameters.__file__, nmpc.__file__,
-               __file__]
+    sources = [physics.__file__, prediction.__file__, parameters.__file__,
+               tracking_cost.__file__, __file__]
     digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in sources)).hexdigest()
     folder = Path(__file__).parent / "__pycache__"
     stamp = folder / "numba_sources.sha256"
@@ -84,11 +84,14 @@ def _drop_stale_cache() -> None:
 
 
 # Division by zero gives inf/nan as in numpy (the reference backend) instead of a raised
-# exception, which also removes a zero check from every division. Fast-math only lets LLVM
-# contract, reassociate and use reciprocals; NaN and inf keep their meaning, so a diverging
-# rollout still reaches the solver as non-finite.
+# exception, which also removes a zero check from every division. Of fast-math, LLVM may
+# contract (fused multiply-add), use reciprocals, ignore the sign of zero and reassociate
+# (the flag that pays: a rollout takes 93 us without it, 80 us with it); it may not assume
+# that no NaN or inf occurs, so a diverging rollout still yields them (reassociation could in
+# principle fold one away, as in (x + y) - y, which is why every plan is checked for
+# finiteness before it is applied).
 _JIT = {"cache": True, "error_model": "numpy",
-        "fastmath": {"contract", "arcp", "afn", "reassoc", "nsz"}}
+        "fastmath": {"contract", "arcp", "nsz", "reassoc"}}
 
 
 def _compile_namespace() -> dict:
@@ -111,8 +114,8 @@ def _compile_namespace() -> dict:
 
 _drop_stale_cache()
 _NAMESPACE = _compile_namespace()
-compiled_tracking_cost = numba.njit(**_JIT)(nmpc.tracking_cost_and_gradient)
-"""nmpc.tracking_cost_and_gradient, compiled."""
+compiled_tracking_cost = numba.njit(**_JIT)(tracking_cost.tracking_cost_and_gradient)
+"""tracking_cost.tracking_cost_and_gradient, compiled."""
 _lumped_jacobian = _NAMESPACE["lumped_jacobian"]
 _axpy = _NAMESPACE["_axpy"]
 _rk4_combine = _NAMESPACE["rk4_combine"]

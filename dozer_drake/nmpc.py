@@ -16,6 +16,7 @@ from pydrake.solvers import (
 from pydrake.systems.framework import LeafSystem
 
 from dozer_drake.prediction import ModelSmoothing, PredictionModel, model_state
+from dozer_drake.tracking_cost import tracking_cost_and_gradient
 
 
 @dataclass
@@ -36,8 +37,8 @@ class SolveRecord:
     and that plan was applied (real-time practice: a better plan now beats none)."""
     model_ms: float = 0.0
     """Wall time of this solve spent in the prediction model's rollouts (values and
-    sensitivities; 0 for the CasADi peer, whose model runs inside IPOPT): the rest is the
-    solver and its callbacks."""
+    sensitivities): the rest is the solver and its callbacks. For the CasADi peer, whose model
+    runs inside IPOPT, only the rollouts of our warm start and plan checks."""
     joint_constrained: bool = False
     """The program with the joint-range constraint was solved (see Nmpc.joint_range_constraint):
     always, or because the plan of the program without it left the joint range."""
@@ -57,29 +58,6 @@ class SolveLog:
 
     def array(self, name: str) -> np.ndarray:
         return np.array([getattr(r, name) for r in self.records], dtype=float)
-
-
-def tracking_cost_and_gradient(theta, theta_sensitivity, reference, inputs, error_weights,
-                               input_weight, gradient):
-    """J of eq. (15) as NmpcProblem states it, from the predicted theta_1..theta_Np and their
-    derivatives d theta_k / d u_j; dJ/du is written into `gradient`. Plain loops, so that the
-    compiled backend runs this same code (dozer_drake.compiled): numpy's small-array calls
-    cost 10 us an evaluation, a fifth of the rollout's own time."""
-    horizon, nc = theta_sensitivity.shape
-    cost = 0.0
-    for j in range(nc):
-        gradient[j] = 0.0
-    for k in range(horizon):
-        weighted_error = error_weights[k] * (reference[k] - theta[k])
-        cost += weighted_error * (reference[k] - theta[k])
-        for j in range(nc):
-            gradient[j] -= 2.0 * weighted_error * theta_sensitivity[k, j]
-    for n in range(nc - 1):  # R (u_n - u_{n+1})^2; the held u_{Nc-1} adds no move
-        move = inputs[n] - inputs[n + 1]
-        cost += input_weight * move * move
-        gradient[n] += 2.0 * input_weight * move
-        gradient[n + 1] -= 2.0 * input_weight * move
-    return cost
 
 
 class NmpcProblem:
@@ -136,7 +114,6 @@ class NmpcProblem:
         """Sets the measured state and the previewed reference."""
         self.x0 = np.asarray(x0, dtype=float)
         self.reference = np.asarray(reference, dtype=float)
-        self._cache_key = None
 
     def set_problem(self, x0, reference, warm_start) -> None:
         """Sets the measured state, the previewed reference and the warm start, and computes
@@ -177,7 +154,10 @@ class NmpcProblem:
 
     def trajectory(self, inputs):
         """Predicted theta_1..theta_Np and d theta_k / d u_j, cached per input vector."""
-        key = (np.asarray(inputs, dtype=float).tobytes(), self.x0.tobytes())
+        # Keyed on all the trajectory depends on (not the reference), so that a new problem at
+        # an already rolled-out plan, such as the warm start's preconditioner, reuses it.
+        key = (np.asarray(inputs, dtype=float).tobytes(), self.x0.tobytes(),
+               self.model.tau_ext_n_m, self.model.body_pitch_rad)
         if key != self._cache_key:
             start = time.perf_counter()
             states, sens = self.model.rollout_with_sensitivity(
@@ -273,7 +253,9 @@ def make_solver(settings, iteration_limit: int | None = None):
 
 
 def solver_options(settings) -> dict:
-    """Every option the NMPC's solver is given, by solver name, for the run's records."""
+    """The NMPC's solver options by solver name, for the run's records. With SNOPT's
+    preconditioner refresh (Nmpc.preconditioner_refresh_iterations) a solve runs in segments
+    whose iteration limits take the place of the one recorded here."""
     if settings.solver == "casadi-ipopt":
         from dozer_drake.casadi_peer import nlpsol_options
 
@@ -352,19 +334,20 @@ class NmpcController(LeafSystem):
                 # The box-only program starts from the refined shifted plan, the program with
                 # the joint-range constraint from the shifted plan itself.
                 self.problem.set_measurement(x0, reference)
-                start_plan = self.problem.gauss_newton_warm_start(
-                    warm, self.settings.warm_start_gauss_newton_steps)
+                always = self.settings.joint_range_constraint == "always"
+                steps = 0 if always else self.settings.warm_start_gauss_newton_steps
+                start_plan = self.problem.gauss_newton_warm_start(warm, steps)
                 if self._peer is not None:
-                    plan, success, status, cost, evaluations = self._peer.solve(
+                    plan, success, status, cost, iterations, constrained = self._peer.solve(
                         x0, reference, warm, float(tau_ext), self.model.body_pitch_rad,
                         box_start=start_plan)
-                    self.problem.evaluations = evaluations
                     finite = bool(np.all(np.isfinite(plan)))
                     success = success and finite
                     if not success and finite and status == "Maximum_Iterations_Exceeded":
                         inexact = self._improves(np.clip(plan, -1.0, 1.0), warm)
+                    self.problem.evaluations = iterations  # IPOPT's, not our rollouts
                 else:
-                    constrained = self.settings.joint_range_constraint == "always"
+                    constrained = always
                     self.problem.set_problem(x0, reference, warm if constrained else start_plan)
                     plan, success, status, cost, inexact = self._solve_program(constrained, warm)
                     if not constrained and not self.problem.within_joint_range(
@@ -402,6 +385,7 @@ class NmpcController(LeafSystem):
         if self.settings.solver != "snopt" or refresh == 0 or constrained:
             refresh = self.settings.max_iterations
         budget = self.settings.max_iterations
+        previous = None  # the last restart's iteration-limited iterate
         while True:
             limit = min(refresh, budget)
             budget -= limit
@@ -410,11 +394,16 @@ class NmpcController(LeafSystem):
             plan = self.problem.inputs_from(result.GetSolution(z))
             finite = bool(np.all(np.isfinite(plan)))
             status = result.get_solution_result().name
+            if previous is not None and not (finite and (result.is_success()
+                                                         or status == "kIterationLimit")):
+                # A restart that failed outright: the iterate it started from still stands.
+                plan, status, finite = previous, "kIterationLimit", True
+                break
             if status != "kIterationLimit" or budget == 0 or not finite:
                 break
-            self.problem.set_problem(self.problem.x0, self.problem.reference,
-                                     np.clip(plan, -1.0, 1.0))
-        success = result.is_success() and finite
+            previous = np.clip(plan, -1.0, 1.0)
+            self.problem.set_problem(self.problem.x0, self.problem.reference, previous)
+        success = result.is_success() and finite and status != "kIterationLimit"
         cost = result.get_optimal_cost() if success else np.nan
         inexact = False
         if not success and finite and status == "kIterationLimit":

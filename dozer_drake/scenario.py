@@ -151,7 +151,9 @@ class Reference:
 
 @dataclass
 class Nmpc:
-    """The NMPC of paper Sec. III and its previewer (Sec. IV). Defaults are the paper's."""
+    """The NMPC of paper Sec. III and its previewer (Sec. IV). The horizons, weights and
+    sample time default to the paper's; the fields on how the solves run (tolerance, limits,
+    warm start, preconditioner refresh, joint-range constraint) are this implementation's."""
 
     solver: str = "snopt"
     """"snopt" or "ipopt" (through Drake's MathematicalProgram), or "casadi-ipopt" (the
@@ -185,7 +187,9 @@ class Nmpc:
     cost_scale: float = 1.0e3
     """Constant factor on the cost (same minimiser; values near one for the tolerances)."""
     max_iterations: int = 100
-    """Solver iteration limit per solve (SNOPT major iterations, IPOPT iterations)."""
+    """Solver iteration limit per program solved (SNOPT major iterations, IPOPT iterations):
+    a solve whose box-only plan leaves the joint range solves the constrained program after
+    it, with a limit of its own (see joint_range_constraint)."""
     warm_start_gauss_newton_steps: int = 1
     """Gauss-Newton steps that refine the shifted previous plan before the solver starts from
     it (box-only program; for every solver, the CasADi peer too), in [0, 20] (0: the shifted

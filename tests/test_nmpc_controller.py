@@ -256,7 +256,7 @@ def test_compiled_tracking_cost_equals_the_python_one_and_numpy_algebra():
     the cost and gradient written in matrix form, J = e^T W e + R |D u|^2 with e = ref -
     theta, dJ/du = -2 S^T W e + 2 R D^T D u."""
     from dozer_drake.compiled import compiled_tracking_cost
-    from dozer_drake.nmpc import tracking_cost_and_gradient
+    from dozer_drake.tracking_cost import tracking_cost_and_gradient
 
     rng = np.random.default_rng(3)
     theta, reference = rng.normal(size=NP), rng.normal(size=NP)
