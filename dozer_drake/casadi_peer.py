@@ -98,7 +98,8 @@ class CasadiOcp:
     evaluations is IPOPT's iteration count and constrained whether the NLP with the
     joint-range constraint was solved. `rollout_function` (x0, u, tau_ext, pitch) -> states
     x_1..x_Np (Np x 6) and `cost_function` (u, x0, reference, tau_ext, pitch) -> J are the
-    NLP's own expressions, for tests. `build_time_s` is the wall time of the construction (graph, derivatives, solver).
+    NLP's own expressions, for tests. `build_time_s` is the wall time of the construction
+    (graph, derivatives, solver).
     """
 
     def __init__(self, model_params, settings, joint_range, smoothing):
