@@ -114,3 +114,26 @@ def test_solve_reaches_snopts_optimum():
     assert record_peer.cost == pytest.approx(
         float(peer._peer.cost_function(plan_peer, _model_state(state), reference, 0.0, 0.0)),
         rel=1e-12)
+
+
+def test_peer_solves_the_constrained_nlp_only_when_needed():
+    """As NmpcController's programs: from rest with the upper joint limit 0.004 rad above the
+    blade and a reference 0.02 rad up, the box-only plan crosses the limit, so the peer solves
+    the NLP with the constraint and its plan stays inside, as SNOPT's does; with the limit far
+    away the box-only plan stands."""
+    theta0 = 0.05
+    p_a, p_b = physics.holding_pressures(P.arm, P.cylinder, theta0, 5.0e6)
+    state = np.array([theta0, 0.0, p_a, p_b, 0.0, 0.0])
+    reference = np.full(NP, theta0 + 0.02)
+    for margin, needed in ((0.3, False), (0.004, True)):
+        joint_range = (JOINT_RANGE[0], theta0 + margin)
+        peer = NmpcController(P, dataclasses.replace(SETTINGS, solver="casadi-ipopt"),
+                              joint_range)
+        snopt = NmpcController(P, SETTINGS, joint_range)
+        plan_peer, record_peer = peer.solve(0.0, state, reference, 0.0, np.zeros(NC))
+        plan_snopt, record_snopt = snopt.solve(0.0, state, reference, 0.0, np.zeros(NC))
+        assert record_peer.success and record_snopt.success
+        assert record_peer.joint_constrained == record_snopt.joint_constrained == needed
+        theta = peer._peer.rollout_function(_model_state(state), plan_peer, 0.0, 0.0)
+        assert np.max(np.asarray(theta)[:, 0]) <= joint_range[1] + 1e-6
+        assert record_peer.cost == pytest.approx(record_snopt.cost, rel=1e-4)

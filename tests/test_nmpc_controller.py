@@ -209,6 +209,17 @@ def test_joint_range_constraint_when_needed_solves_as_always(upper_margin_rad, c
         assert np.max(theta_free) > joint_range[1] + 1e-3  # the constraint was needed
 
 
+class _CountingSolver:
+    """Wraps a solver and counts its Solve calls."""
+
+    def __init__(self, solver):
+        self.solver, self.calls = solver, 0
+
+    def Solve(self, *args):
+        self.calls += 1
+        return self.solver.Solve(*args)
+
+
 @pytest.mark.parametrize("name, x0, reference, inputs", PROBLEMS[:2])
 def test_preconditioner_refresh_keeps_the_solution(name, x0, reference, inputs):
     """Restarting SNOPT every 3 major iterations with the Gauss-Newton preconditioner
@@ -216,13 +227,17 @@ def test_preconditioner_refresh_keeps_the_solution(name, x0, reference, inputs):
     of the uninterrupted solve. (Not on the third problem: from its random warm start the
     uninterrupted solve stops at its iteration limit, and restarts change which of the
     non-convex problem's local minima is reached.)"""
-    solutions = []
+    solutions, solves = [], []
     for refresh in (0, 3):
         settings = dataclasses.replace(SETTINGS, preconditioner_refresh_iterations=refresh)
-        plan, record = NmpcController(P, settings, JOINT_RANGE).solve(
-            0.0, _to_measured(x0), reference, 0.0, inputs)
+        controller = NmpcController(P, settings, JOINT_RANGE)
+        counting = _CountingSolver(controller._solver)
+        controller._solver = counting
+        plan, record = controller.solve(0.0, _to_measured(x0), reference, 0.0, inputs)
         assert record.success, record.status
         solutions.append((plan, record.cost))
+        solves.append(counting.calls)
+    assert solves[0] == 1 and solves[1] > 1  # the restarts did happen
     (plan_0, cost_0), (plan_3, cost_3) = solutions
     assert cost_3 == pytest.approx(cost_0, rel=1e-6)
     np.testing.assert_allclose(plan_3, plan_0, atol=1e-3)
@@ -243,6 +258,8 @@ def test_gauss_newton_warm_start_lowers_the_cost_inside_the_box(name, x0, refere
         assert np.all(np.abs(plan) <= 1.0)
         costs.append(problem.cost(plan))
     assert costs == sorted(costs, reverse=True)
+    if name != "rest, deadband inputs":  # outside the deadband the steps do improve
+        assert costs[3] < 0.1 * costs[0]
     cost, gradient = problem.cost_and_gradient(start)
     newton = np.clip(start - np.linalg.solve(problem.gauss_newton_hessian(start), gradient),
                      -1.0, 1.0)
