@@ -79,25 +79,31 @@ def _error_panel(ax, t: np.ndarray, error: np.ndarray, unit: str, ylabel: str,
     ax.legend(loc="best", fontsize=8)
 
 
-def plot_joint_tracking(result: SimulationResult, path: Path) -> Path:
-    """Joint 1 angle against its reference, and the tracking error."""
-    logs, t = result.logs, result.logs["time"]
-    theta, ref = logs["joint_state"][:, 0], logs["joint_reference"][:, 0]
-    fig, (ax, ax_err) = _figure(2)
-    ax.plot(t, ref, "k--", lw=1.2, label="reference")
-    ax.plot(t, theta, "C0", lw=1.6, label=r"$\theta_1$")
-    ax.set_ylabel("joint 1 angle (rad)")
+def _tracking_panels(ax, ax_err, t: np.ndarray, desired: np.ndarray, desired_label: str,
+                     actual: np.ndarray, actual_label: str, ylabel: str, error: np.ndarray,
+                     unit: str, error_label: str) -> None:
+    """A signal against its desired value (dashed) on ax, and the error panel on ax_err."""
+    ax.plot(t, desired, "k--", lw=1.2, label=desired_label)
+    ax.plot(t, actual, "C0", lw=1.6, label=actual_label)
+    ax.set_ylabel(ylabel)
     ax.legend(loc="best")
-    _error_panel(ax_err, t, 1e3 * metrics.joint_error(result), "mrad",
-                 "error θ1 - ref (mrad)")
-    return _save(fig, result, path, "joint 1 angle vs reference (PD test law)")
+    _error_panel(ax_err, t, error, unit, error_label)
 
 
-def plot_pressures(result: SimulationResult, path: Path) -> Path:
-    """Chamber pressures with the supply, return and relief levels."""
+def _valve_panel(ax, result: SimulationResult, lw: float, drawstyle: str) -> None:
+    """Valve command and spool position, with the supply paths' deadband shaded."""
+    logs, t = result.logs, result.logs["time"]
+    deadband = result.scenario.plant.valve.table_pa.deadband()
+    ax.axhspan(-deadband, deadband, color="0.85", label=f"P→A/P→B deadband ±{deadband:g}")
+    ax.plot(t, logs["command"][:, 0], "C0", lw=lw, drawstyle=drawstyle, label="command u")
+    ax.plot(t, logs["spool"][:, 0], "C1", ls="--", label="spool $x_v$")
+    ax.set_ylim(-1.05, 1.05)
+
+
+def _pressure_panel(ax, result: SimulationResult) -> None:
+    """Chamber pressures (MPa) with the relief, supply and return levels annotated."""
     logs, t = result.logs, result.logs["time"]
     cyl = result.scenario.plant.cylinder
-    fig, (ax,) = _figure(1)
     ax.plot(t, logs["pressures"][:, 0] / 1e6, "C0", label="$p_a$ (piston side)")
     ax.plot(t, logs["pressures"][:, 1] / 1e6, "C1", label="$p_b$ (rod side)")
     for level, style, label in ((cyl.relief_pressure_pa, ":", "relief"),
@@ -106,6 +112,22 @@ def plot_pressures(result: SimulationResult, path: Path) -> Path:
         ax.axhline(level / 1e6, color="0.4", ls=style, lw=1.0)
         ax.annotate(label, (t[-1], level / 1e6), xytext=(-4, 3), textcoords="offset points",
                     ha="right", fontsize=8, color="0.3")
+
+
+def plot_joint_tracking(result: SimulationResult, path: Path) -> Path:
+    """Joint 1 angle against its reference, and the tracking error."""
+    logs, t = result.logs, result.logs["time"]
+    fig, (ax, ax_err) = _figure(2)
+    _tracking_panels(ax, ax_err, t, logs["joint_reference"][:, 0], "reference",
+                     logs["joint_state"][:, 0], r"$\theta_1$", "joint 1 angle (rad)",
+                     1e3 * metrics.joint_error(result), "mrad", "error θ1 - ref (mrad)")
+    return _save(fig, result, path, "joint 1 angle vs reference (PD test law)")
+
+
+def plot_pressures(result: SimulationResult, path: Path) -> Path:
+    """Chamber pressures with the supply, return and relief levels."""
+    fig, (ax,) = _figure(1)
+    _pressure_panel(ax, result)
     ax.set_ylabel("chamber pressure (MPa, absolute)")
     ax.set_ylim(bottom=0.0)
     ax.legend(loc="center left")
@@ -133,14 +155,9 @@ def plot_edge_elevation(result: SimulationResult, path: Path) -> Path:
 
 def plot_valve(result: SimulationResult, path: Path) -> Path:
     """Valve command and spool position, with the supply paths' deadband shaded."""
-    logs, t = result.logs, result.logs["time"]
-    deadband = result.scenario.plant.valve.table_pa.deadband()
     fig, (ax,) = _figure(1)
-    ax.axhspan(-deadband, deadband, color="0.85", label=f"P→A/P→B deadband ±{deadband:g}")
-    ax.plot(t, logs["command"][:, 0], "C0", lw=1.6, label="command u")
-    ax.plot(t, logs["spool"][:, 0], "C1", ls="--", label="spool $x_v$")
+    _valve_panel(ax, result, lw=1.6, drawstyle="default")
     ax.set_ylabel("normalised (1)")
-    ax.set_ylim(-1.05, 1.05)
     ax.legend(loc="best")
     return _save(fig, result, path, "valve command and spool position")
 
@@ -171,12 +188,9 @@ def plot_world_elevation(result: SimulationResult, path: Path) -> Path:
     fig, (ax, ax_err) = _figure(2, height_ratios=[2.0, 1.0])
     where = ("at the edge's world x" if result.scenario.reference.domain == "space"
              else "over time")
-    ax.plot(t, desired, "k--", lw=1.2, label=f"desired ({where})")
-    ax.plot(t, actual, "C0", lw=1.6, label="actual (plant's blade edge)")
-    ax.set_ylabel("edge world elevation z (m)")
-    ax.legend(loc="best")
-    _error_panel(ax_err, t, 1e3 * metrics.world_error(result), "mm",
-                 "error actual - desired (mm)")
+    _tracking_panels(ax, ax_err, t, desired, f"desired ({where})", actual,
+                     "actual (plant's blade edge)", "edge world elevation z (m)",
+                     1e3 * metrics.world_error(result), "mm", "error actual - desired (mm)")
     return _save(fig, result, path, "blade edge world elevation")
 
 
@@ -201,45 +215,27 @@ def plot_joint_angle(result: SimulationResult, path: Path) -> Path:
     """Joint 1 angle against the previewer's current reference, and the error (Figs. 7, 8)."""
     t = result.logs["time"]
     fig, (ax, ax_err) = _figure(2, height_ratios=[2.0, 1.0])
-    ax.plot(t, metrics.joint_reference_now(result), "k--", lw=1.2,
-            label=r"desired $\theta_{1ref}$ (previewer, now)")
-    ax.plot(t, result.logs["joint_state"][:, 0], "C0", lw=1.6, label=r"actual $\theta_1$")
-    ax.set_ylabel("joint 1 angle (rad)")
-    ax.legend(loc="best")
+    _tracking_panels(ax, ax_err, t, metrics.joint_reference_now(result),
+                     r"desired $\theta_{1ref}$ (previewer, now)", result.logs["joint_state"][:, 0],
+                     r"actual $\theta_1$", "joint 1 angle (rad)",
+                     1e3 * metrics.joint_error(result), "mrad", "error θ1 - θ1ref (mrad)")
     load = result.scenario.edge_load
     if load.downward_force_n != 0.0:
         ax.set_title(f"edge load {load.downward_force_n / 1e3:g} kN downward from "
                      f"t = {load.start_s:g} s (unknown to the NMPC)", fontsize=9)
-    _error_panel(ax_err, t, 1e3 * metrics.joint_error(result), "mrad",
-                 "error θ1 - θ1ref (mrad)")
     return _save(fig, result, path, "joint 1 angle")
 
 
 def plot_valve_pressures(result: SimulationResult, path: Path) -> Path:
     """Valve command and spool (deadband shaded), and the chamber pressures with the supply,
     return and relief levels."""
-    logs, t = result.logs, result.logs["time"]
-    params = result.scenario.plant
-    deadband = params.valve.table_pa.deadband()
     fig, (ax_u, ax_p) = _figure(2)
-    ax_u.axhspan(-deadband, deadband, color="0.85", label=f"P→A/P→B deadband ±{deadband:g}")
-    ax_u.plot(t, logs["command"][:, 0], "C0", lw=1.4, drawstyle="steps-post",
-              label="command u")
-    ax_u.plot(t, logs["spool"][:, 0], "C1", ls="--", label="spool $x_v$")
+    _valve_panel(ax_u, result, lw=1.4, drawstyle="steps-post")
     ax_u.set_ylabel("valve (normalised)")
-    ax_u.set_ylim(-1.05, 1.05)
     ax_u.legend(loc="best", fontsize=8)
-    ax_p.plot(t, logs["pressures"][:, 0] / 1e6, "C0", label="$p_a$ (piston side)")
-    ax_p.plot(t, logs["pressures"][:, 1] / 1e6, "C1", label="$p_b$ (rod side)")
-    cyl = params.cylinder
-    for level, style, label in ((cyl.relief_pressure_pa, ":", "relief"),
-                                (cyl.supply_pressure_pa, "--", "supply"),
-                                (cyl.return_pressure_pa, "-.", "return")):
-        ax_p.axhline(level / 1e6, color="0.4", ls=style, lw=1.0)
-        ax_p.annotate(label, (t[-1], level / 1e6), xytext=(-4, 3), textcoords="offset points",
-                      ha="right", fontsize=8, color="0.3")
+    _pressure_panel(ax_p, result)
     ax_p.set_ylabel("pressure (MPa, absolute)")
-    ax_p.set_ylim(0.0, 1.1 * cyl.relief_pressure_pa / 1e6)
+    ax_p.set_ylim(0.0, 1.1 * result.scenario.plant.cylinder.relief_pressure_pa / 1e6)
     ax_p.legend(loc="center left", fontsize=8)
     return _save(fig, result, path, "valve command and chamber pressures")
 
