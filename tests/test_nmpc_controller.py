@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from known_limits import stroke_end_stall
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, TrajectorySource
@@ -164,12 +165,7 @@ def test_plan_respects_the_input_bounds(controller, offset, saturated):
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollouts
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="Known limit of the prediction model (prediction.py): "
-                   "where the piston stalls at an end stop with the valve open, the nearly empty "
-                   "chamber equalises with the supply through the orifice's laminar region at "
-                   "about 3000 1/s, beyond RK4's stability at 6 substeps (12 still diverge, 100 "
-                   "do not), so rollouts into the stop diverge and the solve falls back.")
+@stroke_end_stall
 def test_joint_range_constraint_near_the_stroke_end(controller):
     """From 0.01 rad below full retraction with a reference beyond it, the plan must raise the
     blade towards the limit without predicting it past the limit."""

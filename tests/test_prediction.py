@@ -6,6 +6,7 @@ import functools
 
 import numpy as np
 import pytest
+from known_limits import stroke_end_stall
 
 from dozer_drake import physics
 from dozer_drake.hydraulics import CylinderHydraulics
@@ -352,12 +353,7 @@ def test_default_smoothing_deadband_leak_is_bounded():
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollout
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="Known limit of the prediction model (prediction.py): "
-                   "where the piston stalls at an end stop with the valve open, the nearly empty "
-                   "chamber equalises with the supply through the orifice's laminar region at "
-                   "about 3000 1/s, beyond RK4's stability at 6 substeps (12 still diverge, 100 "
-                   "do not), so rollouts into the stop diverge and the solve falls back.")
+@stroke_end_stall
 @pytest.mark.parametrize("end", ["full retraction", "full extension"])
 def test_rollout_into_the_end_stop_stays_bounded(end):
     lo, hi = physics.joint_range(P.arm, P.cylinder)
