@@ -40,13 +40,18 @@ def _accelerations(plant, state, forces):
     return vdot
 
 
+def _random_state(rng):
+    """A random pose (body x, z, pitch, joint 1) and velocity inside the working range."""
+    q = [rng.uniform(-3, 3), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3),
+         rng.uniform(-0.2, 0.3)]
+    return q, rng.uniform(-0.5, 0.5, 4)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_on_track_body_reaches_desired_acceleration(plant, seed):
     rng = np.random.default_rng(seed)
     body_v, arm_v = velocity_indices(plant)
-    q = [rng.uniform(-3, 3), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3),
-         rng.uniform(-0.2, 0.3)]
-    v = rng.uniform(-0.5, 0.5, 4)
+    q, v = _random_state(rng)
     desired_acc = rng.uniform(-2, 2, 3)
     applied = np.zeros(4)
     applied[arm_v] = rng.uniform(5e4, 1.5e5)  # hydraulic torque on joint 1
@@ -62,9 +67,7 @@ def test_on_track_body_reaches_desired_acceleration(plant, seed):
 def test_off_track_body_gets_pd_corrected_acceleration(plant, seed):
     rng = np.random.default_rng(seed)
     body_v, arm_v = velocity_indices(plant)
-    q = [rng.uniform(-3, 3), rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3),
-         rng.uniform(-0.2, 0.3)]
-    v = rng.uniform(-0.5, 0.5, 4)
+    q, v = _random_state(rng)
     pose = np.array(q[:3]) + rng.uniform(-1e-3, 1e-3, 3)
     velocity = v[:3] + rng.uniform(-1e-2, 1e-2, 3)
     desired_acc = rng.uniform(-2, 2, 3)
