@@ -36,7 +36,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from dozer_drake.nmpc import NmpcProblem
+from dozer_drake.nmpc import NmpcProblem, inside_joint_range
 from dozer_drake.prediction import PredictionModel, rk4_sample
 
 _MISSING = object()
@@ -177,5 +177,4 @@ class CasadiOcp:
 
     def _within_joint_range(self, x0_model, plan, tau_ext, pitch) -> bool:
         theta = np.asarray(self.rollout_function(x0_model, plan, tau_ext, pitch))[:, 0]
-        lo, hi = self.joint_range
-        return bool(np.all(np.isfinite(theta)) and np.all((theta >= lo) & (theta <= hi)))
+        return inside_joint_range(theta, self.joint_range)

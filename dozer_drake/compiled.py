@@ -171,12 +171,12 @@ def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pi
             f1 = f2 = f3 = f4 = rates = x
             for i_stage in range(4):
                 if i_stage == 0:
-                    x_stage = x
-                    s_stage[:, :columns] = sens[:, :columns]
+                    x_stage, s_in = x, sens
                 else:
                     x_stage = _axpy(x, offsets[i_stage], rates)
                     _shift(sens, offsets[i_stage], k_stages[i_stage - 1], s_stage, columns)
-                rates = _stage(constants, x_stage, u, tau_ext, pitch, s_stage, index, jac,
+                    s_in = s_stage
+                rates = _stage(constants, x_stage, u, tau_ext, pitch, s_in, index, jac,
                                k_stages[i_stage])
                 if i_stage == 0:
                     f1 = rates

@@ -60,6 +60,12 @@ class SolveLog:
         return np.array([getattr(r, name) for r in self.records], dtype=float)
 
 
+def inside_joint_range(theta, joint_range) -> bool:
+    """Whether predicted joint angles are all finite and inside [lo, hi]."""
+    lo, hi = joint_range
+    return bool(np.all(np.isfinite(theta)) and np.all((theta >= lo) & (theta <= hi)))
+
+
 class NmpcProblem:
     """Single-shooting OCP of eqs. (13)-(15) over the Nc inputs u_0..u_{Nc-1}.
 
@@ -215,9 +221,7 @@ class NmpcProblem:
 
     def within_joint_range(self, inputs) -> bool:
         """Whether the plan's predicted theta_1..theta_Np stay inside the joint range."""
-        theta, _ = self.trajectory(inputs)
-        lo, hi = self.joint_range
-        return bool(np.all(np.isfinite(theta)) and np.all((theta >= lo) & (theta <= hi)))
+        return inside_joint_range(self.trajectory(inputs)[0], self.joint_range)
 
     def update_box(self, box) -> None:
         """-1 <= u_ws + T z <= 1."""
@@ -371,9 +375,9 @@ class NmpcController(LeafSystem):
         cost, inexact).
 
         With SNOPT and the box-only program, a solve not converged after
-        `preconditioner_refresh_iterations` major
-        iterations is restarted from its iterate with the Gauss-Newton preconditioner
-        recomputed there, within `max_iterations` in total (both in settings). SNOPT's
+        `preconditioner_refresh_iterations` major iterations is restarted from its iterate with
+        the Gauss-Newton preconditioner recomputed there, within `max_iterations` in total
+        (both in settings). SNOPT's
         quasi-Newton Hessian, learnt from the warm start, degrades on the long walks through
         the friction's and deadband's non-convex valleys near velocity reversals (condition
         numbers of several hundred); the Gauss-Newton one at the iterate is a better start.
@@ -403,7 +407,7 @@ class NmpcController(LeafSystem):
                 break
             previous = np.clip(plan, -1.0, 1.0)
             self.problem.set_problem(self.problem.x0, self.problem.reference, previous)
-        success = result.is_success() and finite and status != "kIterationLimit"
+        success = result.is_success() and finite
         cost = result.get_optimal_cost() if success else np.nan
         inexact = False
         if not success and finite and status == "kIterationLimit":
