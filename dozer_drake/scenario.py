@@ -251,9 +251,10 @@ class Nmpc:
     narrower makes the friction mode too stiff for RK4 at rest."""
     opening_smoothing: float = 0.01
     """Spool travel over which the model's opening tables are rounded (> 0)."""
-    limit_valve_smoothing_pa: float = 0.05e6
+    limit_valve_smoothing_pa: float = 0.2e6
     """Pressure over which the model's make-up and relief valves' corners are rounded (Pa,
-    > 0)."""
+    > 0); the model's limit valves are exactly closed farther than half of it from their
+    cracking pressures."""
     cost_scale: float = 1.0e3
     """Constant factor on the cost (same minimiser; values near one for the tolerances)."""
     max_iterations: int = 100

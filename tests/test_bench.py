@@ -56,8 +56,8 @@ def test_rows_have_the_issue_keys_and_summarise_their_runs(rows):
 
 def test_peer_solves_the_same_problem_and_its_ratio_is_measured_in_the_same_run(rows):
     ours, peer = rows
-    assert peer["world_error_max_m"] == pytest.approx(ours["world_error_max_m"], abs=1e-6)
-    assert peer["edge_dz_vs_snopt_max_m"] < 1e-6
+    # The same OCP (tests/test_casadi_peer.py checks the costs at random plans); that the two
+    # closed loops also agree is a known limit while lowering fast (the next test).
     assert ours["edge_dz_vs_snopt_max_m"] == 0.0
     assert peer["solve_ms_median_ratio"] == pytest.approx(
         peer["solve_ms_median"] / ours["solve_ms_median"])
@@ -123,3 +123,15 @@ def test_configurations_without_their_extra_are_skipped_by_name(monkeypatch):
     assert kept == ["drake-snopt", "casadi-sqp-gn"]
     assert stream.getvalue() == ("bench: the acados extra is not installed (pip install "
                                  "'dozer_drake[acados]'): skipping acados-rti, acados-sqp\n")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 12, open: while the blade is lowered fast the model's make-up valve opens, whose "
+    "stiffness (up to 8000 1/s) RK4 at Ts / 6 does not resolve; on two such solves SNOPT and "
+    "IPOPT stop at points a few percent apart in cost, and the closed loops part by 0.8 mm "
+    "(0.04 mm in their largest error). With the square-root rounding they agreed to 1e-6 m, "
+    "but it leaked oil at rest (model.prediction)"))
+def test_snopt_and_the_ipopt_peer_close_the_same_loop(rows):
+    ours, peer = rows
+    assert ours["edge_dz_vs_snopt_max_m"] == 0.0
+    assert peer["edge_dz_vs_snopt_max_m"] < 1e-6

@@ -130,4 +130,8 @@ def test_peer_solves_the_constrained_nlp_only_when_needed():
         assert record_peer.joint_constrained == record_snopt.joint_constrained == needed
         theta = peer.backend.rollout_function(_model_state(state), plan_peer, 0.0, 0.0)
         assert np.max(np.asarray(theta)[:, 0]) <= joint_range[1] + 1e-6
-        assert record_peer.cost == pytest.approx(record_snopt.cost, rel=1e-4)
+        # At the active limit the cost is steep in theta (about 1.5e5 per rad here): SNOPT
+        # stops up to its feasibility tolerance (1.7e-6 rad measured) beyond the limit, a
+        # cost about 2e-4 lower than the peer's exactly feasible optimum.
+        assert record_peer.cost == pytest.approx(record_snopt.cost,
+                                                 rel=5e-4 if needed else 1e-4)

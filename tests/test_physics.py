@@ -323,7 +323,7 @@ def test_joint_torque_sums_cylinders():
 # --- The derivative twins of the prediction model's analytic Jacobian ---------------------------
 
 COMPLEX_H = 1e-30
-W_OPENING, W_LIMIT, W_FRICTION = 0.01, 5e4, 0.005  # the smoothing widths of the model
+W_OPENING, W_LIMIT, W_FRICTION = 0.01, 2e5, 0.005  # the smoothing widths of the model
 PS, PR = CYL.supply_pressure_pa, CYL.return_pressure_pa
 RELIEF, STROKE = CYL.relief_pressure_pa, CYL.stroke_m
 PT = VALVE.laminar_transition_pa
@@ -397,11 +397,29 @@ _FORCE_STATES = _states(
     (8.0e6, 4.0e6, 0.5, 0.03), (1.0e6, 7.0e6, -0.01, -0.002), (3.0e6, 2.0e6, STROKE + 0.005, 1e-3),
     (5.0e6, 9.0e6, 0.7, 0.0), (5.0e6, 9.0e6, STROKE - 1e-6, -4e-3))
 
+def test_rounded_ramp_meets_the_ramp_to_second_order():
+    """_rounded_ramp is C2 at both ends of its interval: its gap to max(a, 0) shrinks as the
+    cube of the distance d inside an end (its third derivative there, 3 / (2 h^2), gives
+    d^3 / (4 h^2) by hand), and is exactly zero outside."""
+    h = 0.5 * W_LIMIT
+    ramp = lambda a: max(a, 0.0)  # noqa: E731
+    for end in (-h, h):
+        inward = -np.sign(end)
+        gaps = [abs(physics._rounded_ramp(np.float64(end + inward * d), W_LIMIT)
+                    - ramp(end + inward * d)) for d in (1e-3 * h, 2e-3 * h)]
+        assert gaps[0] == pytest.approx((1e-3 * h) ** 3 / (4 * h * h), rel=1e-2)
+        assert gaps[1] / gaps[0] == pytest.approx(8.0, rel=1e-2)
+        outside = end - inward * 1e-6 * h
+        assert physics._rounded_ramp(np.float64(outside), W_LIMIT) == ramp(outside)
+
+
 TWINS = {
-    "_smooth_ramp_slope": Twin(
-        ("a",), lambda a: (physics._smooth_ramp(a, W_LIMIT),),
-        lambda a: _slope("a", physics._smooth_ramp_slope(a, W_LIMIT)),
-        _states(("a",), (-3 * W_LIMIT,), (-1e-3,), (0.0,), (0.5 * W_LIMIT,), (10 * W_LIMIT,))),
+    "_rounded_ramp_slope": Twin(
+        ("a",), lambda a: (physics._rounded_ramp(a, W_LIMIT),),
+        lambda a: _slope("a", physics._rounded_ramp_slope(a, W_LIMIT)),
+        _states(("a",), (-3 * W_LIMIT,), (-0.5 * W_LIMIT - 1.0,), (-0.3 * W_LIMIT,), (0.0,),
+                (0.2 * W_LIMIT,), (0.5 * W_LIMIT - 1.0,), (0.5 * W_LIMIT + 1.0,),
+                (10 * W_LIMIT,))),
     "smooth_opening_and_slope": Twin(
         ("s",), lambda table, s: (physics.smooth_opening(*TABLES[table], s, W_OPENING),),
         lambda table, s: _value_and_slope(

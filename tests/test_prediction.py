@@ -126,6 +126,14 @@ def _rounding_gap(distance, width):
     return np.minimum(width, width**2 / np.maximum(distance, 1e-300))
 
 
+def _limit_valve_rounding_gap(distance, width):
+    """The same for the limit valves' quartic rounding (physics._rounded_ramp) by hand: zero
+    beyond |a| = w / 2, and inside at most its value at the corner, 3 w / 32 (the gap
+    (a + h)^3 (3h - a) / (16 h^3) - max(a, 0), h = w / 2, is even in a and falls with |a|)."""
+    distance = np.abs(np.asarray(distance, dtype=float))
+    return (distance < 0.5 * width) * 3.0 * width / 32.0
+
+
 def _opening_error_bound(table, s, width):
     """Bound on |smoothed - exact| opening of a table at travel s: each corner (breakpoint s_i
     with slope change c_i) contributes at most |c_i| times its rounding gap."""
@@ -159,9 +167,10 @@ def test_default_smoothing_stays_within_its_corner_bounds(state):
     v_a, v_b = physics.chamber_volumes(cyl, physics.piston_position(P.arm, cyl, theta))
     bounds = []
     for gap, p, volume in ((gap_a, p_a, v_a), (gap_b, p_b, v_b)):
-        limit_gap = (cyl.makeup_conductance_m3_s_pa * _rounding_gap(cyl.return_pressure_pa - p, w_p)
-                     + cyl.relief_conductance_m3_s_pa * _rounding_gap(p - cyl.relief_pressure_pa,
-                                                                      w_p))
+        limit_gap = (cyl.makeup_conductance_m3_s_pa
+                     * _limit_valve_rounding_gap(cyl.return_pressure_pa - p, w_p)
+                     + cyl.relief_conductance_m3_s_pa
+                     * _limit_valve_rounding_gap(p - cyl.relief_pressure_pa, w_p))
         bounds.append(cyl.bulk_modulus_pa / volume * (gap / cyl.count + limit_gap) / MPA)
     difference = np.abs(xdot[2:4] - pressure_rates)
     assert np.all(difference <= 1.0001 * np.array(bounds) + 1e-9 * np.abs(pressure_rates))
@@ -455,7 +464,7 @@ def test_compiled_namespace_holds_every_function_of_physics_and_prediction():
         defined = {node.name for node in tree.body if isinstance(node, ast.FunctionDef)}
         assert defined <= set(namespace), defined - set(namespace)
     reached = {**_reached(prediction.lumped_jacobian), **_reached(prediction.rk4_sample)}
-    assert {"valve_flows_partials", "_smooth_ramp_slope", "lumped_rates", "rk4_combine"} <= set(
+    assert {"valve_flows_partials", "_rounded_ramp_slope", "lumped_rates", "rk4_combine"} <= set(
         reached)
     for name in reached:
         assert isinstance(namespace[name], numba.core.dispatcher.Dispatcher), name
@@ -565,12 +574,6 @@ def test_cache_folder_changes_with_any_source(tmp_path):
 # --- No oil that the plant does not have (issue 12) ---------------------------------------
 
 
-_MODEL_LEAK = pytest.mark.xfail(strict=True, reason=(
-    "issue 12, open: the model's make-up/relief rounding (_smooth_ramp) has a 1/|a| tail; an "
-    "exact rounding moved SNOPT into a far costlier local minimum when lowering fast"))
-
-
-@_MODEL_LEAK
 def test_limit_valves_pass_no_flow_between_return_and_relief():
     """The model's make-up and relief valves are exactly closed beyond half their rounding
     width from their cracking pressures (their rounding once leaked 0.35 L/min at 1 MPa)."""
@@ -579,7 +582,7 @@ def test_limit_valves_pass_no_flow_between_return_and_relief():
                             cylinder.relief_pressure_pa - 0.5 * width, 2001)
     assert np.all(physics.limit_valve_flow(cylinder, pressures, width) == 0.0)
     # And it still opens as the plant's does past the corner.
-    below = cylinder.return_pressure_pa - 0.1e6
+    below = cylinder.return_pressure_pa - 0.5 * width - 0.05e6
     assert physics.limit_valve_flow(cylinder, below, width) == pytest.approx(
         physics.limit_valve_flow(cylinder, below), rel=1e-12)
 
@@ -594,7 +597,6 @@ def _opening_tail(table, width):
                      if s > 0 and c > 0))
 
 
-@_MODEL_LEAK
 def test_model_at_rest_with_the_valve_centred_holds_its_pressures():
     """At rest at the default start (theta = 0, p_a = 1 MPa, p_b holding the blade), valve
     centred: with the make-up and relief valves exactly closed the only flow left in the model

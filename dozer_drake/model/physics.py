@@ -67,9 +67,20 @@ def _smooth_ramp(a, width):
     return 0.5 * (a + np.sqrt(a * a + width * width))
 
 
-def _smooth_ramp_slope(a, width):
-    """d/da of `_smooth_ramp`."""
-    return 0.5 * (1.0 + a / np.sqrt(a * a + width * width))
+def _rounded_ramp(a, width):
+    """max(a, 0) with its corner rounded over |a| < width / 2 and exact beyond: inside, the
+    quartic (a + h)^3 (3h - a) / (16 h^3) with h = width / 2, which meets the ramp with equal
+    value, slope and curvature at both ends (C2). Unlike `_smooth_ramp` it has no tail."""
+    h = 0.5 * width
+    inside = abs(a.real) < h
+    return a * (a.real >= h) + inside * (a + h) ** 3 * (3.0 * h - a) / (16.0 * h**3)
+
+
+def _rounded_ramp_slope(a, width):
+    """d/da of `_rounded_ramp`."""
+    h = 0.5 * width
+    inside = abs(a.real) < h
+    return 1.0 * (a.real >= h) + inside * (a + h) ** 2 * (2.0 * h - a) / (4.0 * h**3)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -215,16 +226,17 @@ def _chamber_valve_flow_partials(valve: ValveParams, cylinder: CylinderParams, e
 def limit_valve_flow(cylinder: CylinderParams, p, smoothing_pa=0.0):
     """Flow into one chamber through its make-up check valve and its port relief valve (m^3/s).
 
-    Both open linearly past their cracking pressure; smoothing_pa > 0 rounds that corner
-    (`_smooth_ramp` of that width), for the prediction model.
+    Both open linearly past their cracking pressure; smoothing_pa > 0 rounds that corner over
+    that width (`_rounded_ramp`), for the prediction model: exactly closed farther than
+    smoothing_pa / 2 from the cracking pressure, as the plant's valves are.
     """
     below_return = cylinder.return_pressure_pa - p
     above_relief = p - cylinder.relief_pressure_pa
     if smoothing_pa == 0.0:
         makeup, relief = _positive_part(below_return), _positive_part(above_relief)
     else:
-        makeup = _smooth_ramp(below_return, smoothing_pa)
-        relief = _smooth_ramp(above_relief, smoothing_pa)
+        makeup = _rounded_ramp(below_return, smoothing_pa)
+        relief = _rounded_ramp(above_relief, smoothing_pa)
     return (cylinder.makeup_conductance_m3_s_pa * makeup
             - cylinder.relief_conductance_m3_s_pa * relief)
 
@@ -232,9 +244,9 @@ def limit_valve_flow(cylinder: CylinderParams, p, smoothing_pa=0.0):
 def limit_valve_flow_slope(cylinder: CylinderParams, p, smoothing_pa):
     """d/dp of `limit_valve_flow` with smoothing_pa > 0."""
     return (-cylinder.makeup_conductance_m3_s_pa
-            * _smooth_ramp_slope(cylinder.return_pressure_pa - p, smoothing_pa)
+            * _rounded_ramp_slope(cylinder.return_pressure_pa - p, smoothing_pa)
             - cylinder.relief_conductance_m3_s_pa
-            * _smooth_ramp_slope(p - cylinder.relief_pressure_pa, smoothing_pa))
+            * _rounded_ramp_slope(p - cylinder.relief_pressure_pa, smoothing_pa))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -17,12 +17,17 @@ Smooth approximations (model only; the plant keeps the exact forms):
   corner of slope change c the opening is up to c w^2 / (4 d) too large (1.5e-4 at the
   centre of the 10 % return deadband), bounded by hand in tests/test_prediction.py;
 - the make-up and relief valves' cracking corners -> rounded over `limit_valve_smoothing_pa`
-  (`_smooth_ramp`). Its 1/|a| tail is a known limit (issue 12): at rest with the valve centred
-  and chamber A at 1 MPa the model sees about 0.35 L/min of make-up flow that the plant does
-  not have (tests/test_prediction.py records it as a strict xfail). A parabolic rounding that
-  is exact away from the corner removes the leak, but moved SNOPT into a hundredfold costlier
-  local minimum from a fast-lowering state where the make-up valve opens; it needs a smoother
-  make-up model first;
+  (`_rounded_ramp`, a C2 quartic), exact beyond half that width: between the return and relief
+  pressures the model's limit valves pass no oil, as the plant's do. (The square-root rounding
+  used there before had a 1/|a| tail: about 0.35 L/min of make-up flow at 1 MPa, 0.15 mm of
+  predicted edge drift over a horizon at rest; issue 12.) The default width, 0.2 MPa, keeps
+  the valves exact above 0.4 MPa (the default start's chamber A is at 1 MPa). The corner is
+  where the make-up valve's stiffness (up to 8000 1/s when open, beyond what RK4 at Ts / 6
+  resolves) reaches the solver when the blade is lowered fast: at 0.05 MPa SNOPT stops at its
+  iteration limit on a few percent of the loaded solves; at 0.2 MPa none does, but on some of
+  those solves SNOPT and IPOPT stop at different points a few percent apart in cost (a 43 um
+  difference in the closed loop of tests/test_bench.py); at 0.4 MPa they agree, and the
+  shipped scenarios track 0.1 mm worse (stationary 0.45 against 0.36 mm);
 - sqrt(|dp|) of eq. (8) has the plant's laminar transition already (ValveParams).
 
 Limit of validity: at 6 substeps the discretisation is stable in normal operation (the stiffest
@@ -85,7 +90,7 @@ class ModelSmoothing:
     """Width of tanh(x_dot / w) replacing sign(x_dot) in eq. (12)."""
     opening_smoothing: float = 0.01
     """Spool travel over which the opening tables' corners are rounded."""
-    limit_valve_smoothing_pa: float = 0.05e6
+    limit_valve_smoothing_pa: float = 0.2e6
     """Pressure over which the make-up and relief valves' cracking corners are rounded."""
 
 
