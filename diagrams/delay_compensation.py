@@ -26,14 +26,14 @@ SENSORS = {"ideal": IDEAL, "realistic without biases": NO_BIAS, "realistic": {}}
 def world_error_mm(name: str, overrides: dict) -> tuple[float, float, float]:
     metrics = compute_metrics(simulate(prepare_scenario(name, overrides=overrides)))
     return (1e3 * metrics["world_error_max_m"], 1e3 * metrics["world_error_rms_m"],
-            metrics["iterations_mean"])
+            metrics["rollouts_mean"])
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=10.0)
     args = parser.parse_args()
-    print("| scenario | sensors | compensation off (max / RMS mm, iterations) | on |")
+    print("| scenario | sensors | compensation off (max / RMS mm, rollouts per solve) | on |")
     print("|---|---|---|---|")
     for name in ("stationary", "trench"):
         for label, sensors in SENSORS.items():

@@ -175,9 +175,12 @@ def run_statistics(result, setup_s: float) -> dict:
     wall = result.wall_time_s
     return {
         **{key: solves[key] for key in ("solves", "solve_ms_median", "solve_ms_p95",
-                                        "solve_ms_p99", "solve_ms_max", "iterations_mean",
+                                        "solve_ms_p99", "solve_ms_max",
                                         "model_time_share", "rollout_us_median",
                                         "deadline_misses")},
+        # The effort per solve: the solver's iterations for a peer, model rollouts for ours.
+        "iterations_mean": (solves["solver_iterations_mean"]
+                            if solves["rollouts_mean"] is None else solves["rollouts_mean"]),
         "failures": solves["solver_failures"],
         "inexact": solves["solver_inexact"],
         "setup_s": float(setup_s),

@@ -51,9 +51,29 @@ def check_keys(schema, data, section: str = "", top: str = "the scenario's top l
         check_keys(fields[key], value, f"{section}.{key}" if section else key, top)
 
 
+def _entry(path: str) -> tuple[str, str | None]:
+    """'model_error[valve.deadband]' -> ('model_error', 'valve.deadband'): an entry of a
+    mapping field, by its key (which may hold dots); a plain path -> (path, None)."""
+    if path.endswith("]") and "[" in path:
+        head, _, key = path[:-1].partition("[")
+        if key:
+            return head, key
+    return path, None
+
+
 def field_type(schema, path: str):
-    """The type of the field at a dotted path; ValueError naming the bad part if there is
-    none."""
+    """The type of the field at a dotted path (or of an entry of a mapping field,
+    `model_error[valve.deadband]`); ValueError naming the bad part if there is none."""
+    path, entry = _entry(path)
+    current = _path_type(schema, path)
+    if entry is None:
+        return current
+    if typing.get_origin(current) is not dict:
+        raise ValueError(f"{path!r} is not a mapping: {path}[{entry}] names no entry")
+    return typing.get_args(current)[1]
+
+
+def _path_type(schema, path: str):
     current, done = schema, []
     for key in path.split("."):
         fields = schema_fields(current)
@@ -70,13 +90,14 @@ def field_type(schema, path: str):
 def field_value(data, path: str):
     """The value at a dotted path of a loaded scenario (or any nested dataclass). An unset
     `model` of a scenario reads as the parameters the controller uses (`model_params()`: the
-    plant's, with any model_error)."""
+    plant's, with any model_error). An entry of a mapping field that is not set reads as None."""
+    path, entry = _entry(path)
     for key in path.split("."):
         value = getattr(data, key)
         if value is None and key == "model" and hasattr(data, "model_params"):
             value = data.model_params()
         data = value
-    return data
+    return data if entry is None else data.get(entry)
 
 
 def parse_assignment(text: str) -> tuple[str, str]:
@@ -112,7 +133,10 @@ def overrides_yaml(schema, overrides: dict[str, object]) -> str:
         if section is not None:
             raise ValueError(f"override {path!r} names a section, not a field: set one of its "
                              f"fields ({', '.join(sorted(section))})")
-        *sections, leaf = path.split(".")
+        head, entry = _entry(path)
+        *sections, leaf = head.split(".")
+        if entry is not None:  # the mapping's entry: a nested key that may hold dots
+            sections, leaf = [*sections, leaf], entry
         node = tree
         for key in sections:
             node = node.setdefault(key, {})

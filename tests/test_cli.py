@@ -22,7 +22,7 @@ reference:
 """
 
 REQUIRED_KEYS = ["world_error_max_m", "world_error_rms_m", "joint_error_max_rad",
-                 "solve_ms_median", "solve_ms_p95", "solve_ms_max", "iterations_mean",
+                 "solve_ms_median", "solve_ms_p95", "solve_ms_max", "rollouts_mean",
                  "solver_failures", "sim_wall_s", "realtime_factor", "scenario", "solver"]
 
 

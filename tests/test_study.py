@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from dozer_drake.analysis.outputs import resolve_scenario
+from dozer_drake.scenario import with_overrides
 from dozer_drake.study import (draw_samples, dump_study, load_study, sample_overrides,
                                shipped_study_names, study_path)
 
@@ -146,3 +147,21 @@ def test_unknown_study_name_lists_the_shipped_ones():
     with pytest.raises(ValueError, match="neither a study file nor a shipped study: shipped "
                                          "are demo"):
         study_path("nonesuch")
+
+
+def test_a_mapping_entry_is_drawn_by_its_key_and_reaches_the_model():
+    """model_error[valve.deadband]: an entry of the model_error mapping, its key holding a dot,
+    set beside the file's own entries; the controller's model gets the scaled overlaps."""
+    study = load_study(data=BASE.replace("parameters:\n", "parameters:\n"
+                                         "  - {path: 'model_error[valve.deadband]', "
+                                         "distribution: uniform, low: 0.8, high: 1.2}\n"))
+    sample = draw_samples(study, 1)[0]
+    factor = sample.drawn["model_error[valve.deadband]"]
+    assert 0.8 <= factor <= 1.2
+    base = with_overrides(resolve_scenario("stationary"), {"model_error[arm.mass_kg]": 1.1})
+    scenario = with_overrides(base, sample_overrides(study, sample, base))
+    assert scenario.model_error == {"arm.mass_kg": 1.1, "valve.deadband": factor}
+    plant_band = scenario.plant.valve.table_pa.deadband()
+    assert scenario.model_params().valve.table_pa.deadband() == pytest.approx(factor * plant_band)
+    with pytest.raises(ValueError, match="not a mapping"):
+        with_overrides(base, {"nmpc.q_weight[x]": 1.0})

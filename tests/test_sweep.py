@@ -99,7 +99,7 @@ def test_four_samples_on_two_workers(finished, study_file):
     assert scenario.duration_s == 1.0
     metrics = compute_metrics(result := simulate(scenario))
     for name in ("world_error_max_m", "world_error_rms_m", "joint_error_max_rad",
-                 "cost_evaluations_mean", "integrator_steps"):
+                 "rollouts_mean", "integrator_steps"):
         assert run[name] == metrics[name], name
     with np.load(finished / run["trace_file"]) as trace:
         np.testing.assert_array_equal(trace["world_error_m"], result.world_error_m)

@@ -14,6 +14,7 @@ from importlib import metadata
 
 import numpy as np
 
+from dozer_drake.control.backends import counts_iterations
 from dozer_drake.simulation import SimulationResult
 
 SETTLE_S = 1.0
@@ -27,9 +28,13 @@ METRIC_NOTES = {
                    "body pose; test law: joint_reference); rad",
     "solve_ms": "wall time of each NMPC solve, set-up and preconditioner included, the cold "
                 "first solve too; ms",
-    "iterations_mean": "SNOPT reports no iteration count: this is cost_evaluations_mean, the "
-                       "mean number of prediction-model rollouts (cost and gradient at distinct "
-                       "points, the preconditioner's one included) per solve",
+    "rollouts_mean": "mean number of prediction-model rollouts (cost and gradient at distinct "
+                     "points, the warm start's included) per solve: the effort of the Drake "
+                     "solvers and RTI, which call the model for every evaluation; None for the "
+                     "CasADi and acados peers, whose model runs inside the solver",
+    "solver_iterations_mean": "mean number of the solver's own iterations per solve, where it "
+                              "reports them (the CasADi and acados peers); None "
+                              "for SNOPT and IPOPT through Drake, which report no count",
     "solver_inexact": "solves stopped by the iteration limit whose feasible, improved plan was "
                       "applied",
     "solver_failures": "solves whose result was not used (solver failure, non-finite "
@@ -96,7 +101,7 @@ def solve_metrics(result: SimulationResult) -> dict:
     """NMPC solve statistics; every value None for the test law (or a run without solves)."""
     keys = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
             "solve_ms_mean",
-            "iterations_mean", "cost_evaluations_mean", "cost_evaluations_max",
+            "rollouts_mean", "rollouts_max", "solver_iterations_mean",
             "solver_failures", "solver_inexact", "solver_statuses", "model_time_share",
             "rollout_us_median",
             "joint_constrained_solves",
@@ -107,6 +112,8 @@ def solve_metrics(result: SimulationResult) -> dict:
         return dict.fromkeys(keys)
     wall_ms = log.array("wall_ms")
     evaluations = log.array("cost_evaluations")
+    # A peer's record counts its solver's iterations (OcpBackend.counts_iterations).
+    peer = counts_iterations(result.scenario.nmpc.solver)
     return {
         "solves": len(log.records),
         "solve_ms_median": float(np.median(wall_ms)),
@@ -114,16 +121,14 @@ def solve_metrics(result: SimulationResult) -> dict:
         "solve_ms_p99": float(np.percentile(wall_ms, 99)),
         "solve_ms_max": float(np.max(wall_ms)),
         "solve_ms_mean": float(np.mean(wall_ms)),
-        "iterations_mean": float(np.mean(evaluations)),
-        "cost_evaluations_mean": float(np.mean(evaluations)),
-        "cost_evaluations_max": int(np.max(evaluations)),
+        "rollouts_mean": None if peer else float(np.mean(evaluations)),
+        "rollouts_max": None if peer else int(np.max(evaluations)),
+        "solver_iterations_mean": float(np.mean(evaluations)) if peer else None,
         "solver_failures": int(log.failures),
         "solver_inexact": int(log.inexact),
         "solver_statuses": log.statuses(),
         "model_time_share": float(np.sum(log.array("model_ms")) / np.sum(wall_ms)),
-        # The peer's cost_evaluations count IPOPT iterations, not rollouts.
-        "rollout_us_median": (None if result.scenario.nmpc.solver == "casadi-ipopt"
-                              else _rollout_us_median(log)),
+        "rollout_us_median": None if peer else _rollout_us_median(log),
         "joint_constrained_solves": int(np.sum(log.array("joint_constrained"))),
         **deadline_metrics(log, result.scenario.nmpc.deadline_s),
     }
@@ -232,8 +237,10 @@ def summary_lines(metrics: dict) -> list[str]:
     if m["solves"]:
         lines.append(
             f"  NMPC solves: {m['solves']}, wall ms median {m['solve_ms_median']:.1f} / p95 "
-            f"{m['solve_ms_p95']:.1f} / max {m['solve_ms_max']:.1f}; rollouts per solve "
-            f"{m['cost_evaluations_mean']:.1f}; failures {m['solver_failures']}; deadline "
+            f"{m['solve_ms_p95']:.1f} / max {m['solve_ms_max']:.1f}; "
+            + (f"rollouts per solve {m['rollouts_mean']:.1f}" if m["rollouts_mean"] is not None
+               else f"solver iterations per solve {m['solver_iterations_mean']:.1f}")
+            + f"; failures {m['solver_failures']}; deadline "
             f"{m['deadline_ms'] or math.inf:g} ms: {m['deadline_misses']} missed, "
             f"{m['deadline_stops']} stopped there; delay applied median "
             f"{m['delay_ms_median']:.1f} ms")

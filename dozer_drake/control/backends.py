@@ -23,6 +23,12 @@ def _missing_extra(solver: str, package: str, extra: str, error: ModuleNotFoundE
                       f"installed): pip install 'dozer_drake[{extra}]'")
 
 
+def counts_iterations(solver: str) -> bool:
+    """True if a solver's records count its own iterations (the CasADi and acados peers, whose
+    model runs inside the solver), False if they count model rollouts (OcpBackend)."""
+    return solver in CASADI_SOLVERS or solver in ACADOS_SOLVERS
+
+
 def make_backend(settings, ocp: Ocp, model) -> OcpBackend:
     """The backend of settings.solver for this OCP and prediction model (whose constants and
     discretisation a symbolic backend rebuilds its model from)."""

@@ -4,10 +4,9 @@
 # of the machine (scenario field model.*); the plant keeps the datasheet values.
 #   dozer-drake sweep realistic --out out/realistic
 #
-# The measurement side is in every run: the datasheet sensors (their noise seeded per sample),
-# a 10 ms measurement (CAN) delay and a 20 ms valve dead time, compensated by the NMPC.
-# Not yet sampled: the model's valve deadband (+-2 % of travel is `model_error: {valve.deadband:
-# ...}`, a dict entry that a study cannot draw by dotted path yet).
+# The measurement side is in every run: the datasheet sensors (their noise seeded per sample,
+# the IMU's pitch offset drawn within its calibrated accuracy), a 10 ms measurement (CAN) delay
+# and a 20 ms valve dead time, compensated by the NMPC.
 name: realistic
 scenarios: [trench, stationary]
 variants:
@@ -42,6 +41,21 @@ parameters:
     low: 0.9
     high: 1.1
     relative: true
+  # The model's valve overlaps (model_error entry valve.deadband scales every table's closed
+  # travel): +-20 % is +-3 % of travel on the meter-in paths (15 %), +-2 % on the meter-out
+  # paths (10 %).
+  - name: deadband_factor
+    path: model_error[valve.deadband]
+    distribution: uniform
+    low: 0.8
+    high: 1.2
+  # The chassis IMU's pitch offset after the installation's calibration: within +-0.05 deg,
+  # half the +-0.1 deg static accuracy of the inclination sensors (BodySensorParams).
+  - name: pitch_bias_rad
+    path: sensors.body.pitch_bias_rad
+    distribution: uniform
+    low: -8.7e-4
+    high: 8.7e-4
 overrides:
   sensors.enabled: true
   delays.measurement_s: 0.01
