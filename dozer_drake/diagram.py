@@ -7,6 +7,7 @@ from pydrake.geometry import Meshcat, MeshcatVisualizer
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     Adder,
+    Demultiplexer,
     LogVectorOutput,
     MatrixGain,
     Multiplexer,
@@ -32,6 +33,7 @@ from dozer_drake.systems.plant import (
     velocity_indices,
 )
 from dozer_drake.systems.previewer import ReferencePreviewer
+from dozer_drake.systems.measurement_filter import ComplementaryFilter
 from dozer_drake.systems.sensors import STREAMS, SampledSensor, make_sensors
 from dozer_drake.systems.soil import SoilCuttingLoad
 from dozer_drake.systems.terrain import TerrainBodyMotion, TerrainPreviewer
@@ -57,6 +59,9 @@ CONTROLLER_LOGGED_OUTPUTS = {
              "horizon_end_pose": ("previewer", "horizon_end_pose")},
 }
 OBSERVER_LOGGED_OUTPUTS = {"tau_ext_estimate": ("load_observer", "tau_ext")}
+FUSION_FILTERS = ("joint_fusion", "body_fusion")
+"""The ComplementaryFilters `_add_fusion` may add, by name."""
+
 SENSOR_LOGGED_OUTPUTS = {"sensed_joint": ("joint_sensor", "measured"),
                          "sensed_pressures": ("pressures_sensor", "measured")}
 SOLVE_LOG = "log_solve_record"
@@ -231,6 +236,31 @@ def _add_sensors(builder: DiagramBuilder, scenario: Scenario, true_ports: dict) 
         builder.AddNamedSystem(f"{name}_sensor", sensor)
         builder.Connect(true_ports[name], sensor.get_input_port())
         measured[name] = sensor.get_output_port()
+    return _add_fusion(builder, sensors, measured)
+
+
+def _add_fusion(builder: DiagramBuilder, sensors, measured: dict) -> dict:
+    """The joint angle and the body pitch fused with their gyros (SensorParams.fusion):
+    "joint_fusion" on [theta1, theta1_dot]; "body_fusion" on the body's [x, z, pitch, x_dot,
+    z_dot, pitch_dot], its pitch only. A time constant of 0 leaves that signal as measured."""
+    fusion, h = sensors.fusion, sensors.sample_period_s
+    measured = dict(measured)
+    if fusion.joint_time_constant_s > 0:
+        joint = builder.AddNamedSystem("joint_fusion", ComplementaryFilter(
+            1, h, fusion.joint_time_constant_s))
+        builder.Connect(measured["joint"], joint.get_input_port())
+        measured["joint"] = joint.get_output_port()
+    if fusion.pitch_time_constant_s > 0:
+        body_state = builder.AddNamedSystem("body_measured_state", Multiplexer([3, 3]))
+        builder.Connect(measured["body_pose"], body_state.get_input_port(0))
+        builder.Connect(measured["body_velocity"], body_state.get_input_port(1))
+        body = builder.AddNamedSystem("body_fusion", ComplementaryFilter(
+            3, h, [0.0, 0.0, fusion.pitch_time_constant_s]))
+        builder.Connect(body_state.get_output_port(), body.get_input_port())
+        split = builder.AddNamedSystem("body_fused_state", Demultiplexer([3, 3]))
+        builder.Connect(body.get_output_port(), split.get_input_port())
+        measured["body_pose"], measured["body_velocity"] = (split.get_output_port(0),
+                                                            split.get_output_port(1))
     return measured
 
 
@@ -370,6 +400,10 @@ def set_initial_state(diagram: Diagram, context: Context, scenario: Scenario) ->
         if diagram.HasSubsystemNamed(system_name):
             sensor = diagram.GetSubsystemByName(system_name)
             sensor.initialize(sensor.GetMyMutableContextFromRoot(context))
+    for name in FUSION_FILTERS:  # after the sensors they read
+        if diagram.HasSubsystemNamed(name):
+            fusion = diagram.GetSubsystemByName(name)
+            fusion.initialize(fusion.GetMyMutableContextFromRoot(context))
     if diagram.HasSubsystemNamed("load_observer"):
         observer = diagram.GetSubsystemByName("load_observer")
         observer.initialize(observer.GetMyMutableContextFromRoot(context))

@@ -473,6 +473,28 @@ class BodySensorParams:
 
 
 @dataclass
+class FusionParams:
+    """The complementary filters between the sensors and the controller
+    (`systems.measurement_filter`): each angle fused with its rate gyro over a time constant
+    tau. For white angle noise s_q and gyro noise s_v per sample, the fused angle's error is
+    least at tau = s_q / s_v (the module's docstring). 0: the measured angle, unfiltered."""
+
+    joint_time_constant_s: float = 0.14
+    """Joint 1 (s): s_q = 0.12 mrad (the 14-bit quantum's 0.11 mrad uniform rounding and the
+    0.05 mrad noise) over the push-arm gyro's s_v = 0.86 mrad/s."""
+    pitch_time_constant_s: float = 0.2
+    """Body pitch (s): the inclination's s_q = 0.17 mrad over the chassis gyro's 0.86 mrad/s.
+    The gyro's bias (4.85e-5 rad/s) then leaves 0.01 mrad, against the inclination's own
+    0.87 mrad offset, which no filter sees."""
+
+    def __post_init__(self):
+        for name in ("joint_time_constant_s", "pitch_time_constant_s"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and 0.0 <= value <= 10.0, f"FusionParams.{name}",
+                     "[0, 10] s (0: no filter)", value)
+
+
+@dataclass
 class SensorParams:
     """The sensors between the plant and everything that reads it (NMPC, previewer, load
     observer): sampled, noisy, biased, quantised signals, one zero-order hold per sample."""
@@ -495,6 +517,8 @@ class SensorParams:
     joint: JointSensorParams = field(default_factory=JointSensorParams)
     pressure: PressureSensorParams = field(default_factory=PressureSensorParams)
     body: BodySensorParams = field(default_factory=BodySensorParams)
+    fusion: FusionParams = field(default_factory=FusionParams)
+    """The angle/gyro fusion the controller reads the joint and the pitch through."""
 
     def __post_init__(self):
         _require(isinstance(self.seed, int) and 0 <= self.seed < 2**63, "SensorParams.seed",

@@ -32,7 +32,8 @@ def test_everything_off_builds_todays_diagram():
     names = _names(Scenario(controller="nmpc"))
     new = {"joint_sensor", "pressures_sensor", "body_pose_sensor", "body_velocity_sensor",
            "spool_sensor", "spool_predictor", "spool_echo", "delay_compensator",
-           "valve_dead_time"}
+           "valve_dead_time", "joint_fusion", "body_measured_state", "body_fusion",
+           "body_fused_state"}
     assert not names & new
     assert "measured_state" in names
 
@@ -40,12 +41,19 @@ def test_everything_off_builds_todays_diagram():
 def test_sensors_sit_between_the_plant_and_every_reader():
     scenario = with_overrides(Scenario(), dict(SENSED, **{"estimator.enabled": True}))
     diagram = build_diagram(scenario)
-    assert _upstream(diagram, "previewer", "joint_state") == "joint_sensor"
-    assert _upstream(diagram, "previewer", "body_pose") == "body_pose_sensor"
-    assert _upstream(diagram, "previewer", "body_velocity") == "body_velocity_sensor"
+    # The joint and the body's pose and velocity through their gyro fusion.
+    assert _upstream(diagram, "previewer", "joint_state") == "joint_fusion"
+    assert _upstream(diagram, "joint_fusion", "measured_state") == "joint_sensor"
+    assert _upstream(diagram, "previewer", "body_pose") == "body_fused_state"
+    assert _upstream(diagram, "previewer", "body_velocity") == "body_fused_state"
+    assert _upstream(diagram, "body_fused_state", "u0") == "body_fusion"
+    assert _upstream(diagram, "body_fusion", "measured_state") == "body_measured_state"
+    assert _upstream(diagram, "body_measured_state", "u0") == "body_pose_sensor"
+    assert _upstream(diagram, "body_measured_state", "u1") == "body_velocity_sensor"
     assert _upstream(diagram, "load_observer", "pressures") == "pressures_sensor"
-    assert _upstream(diagram, "load_observer", "joint_state") == "joint_sensor"
-    assert _upstream(diagram, "measured_state", "u0") == "joint_sensor"
+    assert _upstream(diagram, "load_observer", "joint_state") == "joint_fusion"
+    assert _upstream(diagram, "load_observer", "body_pose") == "body_fused_state"
+    assert _upstream(diagram, "measured_state", "u0") == "joint_fusion"
     assert _upstream(diagram, "measured_state", "u1") == "pressures_sensor"
     # The spool is predicted from the commands, not read from the plant's valve.
     assert _upstream(diagram, "measured_state", "u2") == "spool_predictor"
@@ -106,3 +114,14 @@ def test_sensed_run_is_reproducible_bit_for_bit_and_seeded():
     for key in ("joint_state", "command", "sensed_pressures", "measured_state"):
         assert np.array_equal(first[key], second[key]), key
     assert not np.array_equal(first["sensed_pressures"], other["sensed_pressures"])
+
+
+def test_zero_time_constants_read_the_sensors_directly():
+    scenario = with_overrides(Scenario(), dict(SENSED, **{
+        "sensors.fusion.joint_time_constant_s": 0.0,
+        "sensors.fusion.pitch_time_constant_s": 0.0}))
+    diagram = build_diagram(scenario)
+    assert _upstream(diagram, "previewer", "joint_state") == "joint_sensor"
+    assert _upstream(diagram, "previewer", "body_pose") == "body_pose_sensor"
+    assert not diagram.HasSubsystemNamed("joint_fusion")
+    assert not diagram.HasSubsystemNamed("body_fusion")

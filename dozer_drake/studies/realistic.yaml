@@ -5,6 +5,7 @@
 #   dozer-drake sweep realistic --out out/realistic
 #
 # The measurement side is in every run: the datasheet sensors (their noise seeded per sample,
+# the joint angle and the pitch fused with their gyros as the controller reads them by default,
 # the IMU's pitch offset drawn within its calibrated accuracy), a 10 ms measurement (CAN) delay
 # and a 20 ms valve dead time, compensated by the NMPC.
 name: realistic
