@@ -393,17 +393,10 @@ def set_initial_state(diagram: Diagram, context: Context, scenario: Scenario) ->
                                          applied_torque=load_torque)
     hydraulics = diagram.GetSubsystemByName("hydraulics")
     hydraulics.set_pressures(hydraulics.GetMyMutableContextFromRoot(context), p_a, p_b)
-    # The sensors read the initial state (before their first samples), then the observer
-    # starts from what they read.
-    for name in STREAMS:
-        system_name = name if name == "spool_echo" else f"{name}_sensor"
+    # The sensors read the initial state (before their first samples), then the gyro fusion
+    # and the observer start from what they read, in that order.
+    sensors = [name if name == "spool_echo" else f"{name}_sensor" for name in STREAMS]
+    for system_name in [*sensors, *FUSION_FILTERS, "load_observer"]:
         if diagram.HasSubsystemNamed(system_name):
-            sensor = diagram.GetSubsystemByName(system_name)
-            sensor.initialize(sensor.GetMyMutableContextFromRoot(context))
-    for name in FUSION_FILTERS:  # after the sensors they read
-        if diagram.HasSubsystemNamed(name):
-            fusion = diagram.GetSubsystemByName(name)
-            fusion.initialize(fusion.GetMyMutableContextFromRoot(context))
-    if diagram.HasSubsystemNamed("load_observer"):
-        observer = diagram.GetSubsystemByName("load_observer")
-        observer.initialize(observer.GetMyMutableContextFromRoot(context))
+            system = diagram.GetSubsystemByName(system_name)
+            system.initialize(system.GetMyMutableContextFromRoot(context))
