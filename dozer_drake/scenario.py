@@ -312,9 +312,16 @@ class Nmpc:
     from there against the reference shifted as far (the expected delay: Ts for next_sample,
     the previous solve's applied delay for measured). False: solve from the measured state."""
     rti_iterations: int = 1
-    """solver "rti": Gauss-Newton QPs per sample, in [1, 10]: the first always; each further
-    one (re-linearised at the last iterate) only if the time left before the deadline exceeds
-    twice the longest iteration so far."""
+    """solver "rti": Gauss-Newton QPs per sample, in [1, 10] (in the preparation phase with
+    rti_preparation, on the predicted next state; else at the measured state): the first
+    always; each further one (re-linearised at the last iterate) only if the time left before
+    the deadline exceeds twice the longest iteration so far."""
+    rti_preparation: bool = True
+    """solver "rti": split each sample into a preparation phase, run once the command is out
+    (the Gauss-Newton iterations on the predicted next state, linearised in it too), and a
+    feedback phase on the measurement that corrects that linearisation to first order and
+    solves one QP, with no rollout (control.rti_backend). False: every iteration at the
+    measured state, all of it before the command."""
     rti_line_search: bool = True
     """solver "rti": accept a QP step only if the true cost falls (and the true joint range
     holds), halving it up to 3 times (one rollout each; none: the plan stays). False: the

@@ -147,8 +147,13 @@ class ShootingProblem:
     """
 
     def __init__(self, model, ocp: Ocp, data: OcpData, tracking_cost=tracking_cost_and_gradient,
-                 deadline: float = math.inf):
+                 deadline: float = math.inf, prepared=None, state_sensitivity: bool = False):
         self.model, self.ocp, self.data = model, ocp, data
+        self.prepared = prepared
+        """A linearisation prepared for this solve before its measurement arrived (the
+        real-time iteration's preparation phase, control.rti_backend), or None."""
+        self.state_sensitivity = state_sensitivity
+        """Whether every rollout also computes d theta_k / d x0 (`theta_state_sensitivity`)."""
         self._tracking_cost = tracking_cost
         self._x0 = np.asarray(data.x0, dtype=float)
         self._reference = np.asarray(data.reference, dtype=float)
@@ -188,9 +193,14 @@ class ShootingProblem:
                 self.deadline_reached = True
                 raise DeadlineReached(f"{self.rollouts} rollouts done")
             self._last_start = start
-            states, sens = self.model.rollout_with_sensitivity(
-                self._x0, inputs, self.ocp.prediction_horizon, self.data.tau_ext,
-                self.data.pitch)
+            arguments = (self._x0, inputs, self.ocp.prediction_horizon, self.data.tau_ext,
+                         self.data.pitch)
+            if self.state_sensitivity:
+                states, sens, state_sens = self.model.rollout_with_state_sensitivity(
+                    *arguments)
+                self._state_sens = np.ascontiguousarray(state_sens[:, 0, :])
+            else:
+                states, sens = self.model.rollout_with_sensitivity(*arguments)
             self.model_seconds += time.perf_counter() - start
             self._cache_key = key
             self._cache = (np.ascontiguousarray(states[:, 0]),
@@ -198,15 +208,31 @@ class ShootingProblem:
             self.rollouts += 1
         return self._cache
 
+    def theta_state_sensitivity(self, inputs) -> np.ndarray:
+        """d theta_k / d x0 (Np x 6) at the inputs (a problem made with state_sensitivity)."""
+        if not self.state_sensitivity:
+            raise ValueError("ShootingProblem.theta_state_sensitivity needs a problem made "
+                             "with state_sensitivity=True")
+        self.trajectory(inputs)
+        return self._state_sens
+
     def cost_and_gradient(self, inputs):
         inputs = np.ascontiguousarray(inputs, dtype=float)
         theta, sens = self.trajectory(inputs)
-        gradient = np.empty(inputs.size)
-        cost = float(self._tracking_cost(theta, sens, self._reference, inputs,
-                                         self.ocp.error_weights, self.ocp.input_weight,
-                                         gradient))
+        cost, gradient = self.cost_and_gradient_of(theta, sens, inputs)
         # Kept unchecked: only a stopped solve asks which was the best feasible one.
         self._evaluated.append((cost, inputs.copy(), theta))
+        return cost, gradient
+
+    def cost_and_gradient_of(self, theta, sens, inputs):
+        """Eq. (15)'s cost and its gradient at the inputs for given predicted angles theta and
+        their sensitivities d theta / d u (from a rollout, or a linearisation of one)."""
+        inputs = np.ascontiguousarray(inputs, dtype=float)
+        gradient = np.empty(inputs.size)
+        cost = float(self._tracking_cost(np.ascontiguousarray(theta),
+                                         np.ascontiguousarray(sens), self._reference, inputs,
+                                         self.ocp.error_weights, self.ocp.input_weight,
+                                         gradient))
         return cost, gradient
 
     @property
@@ -223,8 +249,11 @@ class ShootingProblem:
 
     def gauss_newton_hessian(self, inputs) -> np.ndarray:
         """2 S^T diag(w) S + 2 R D^T D at the inputs, plus the floor on its diagonal."""
+        return self.gauss_newton_hessian_of(self.trajectory(inputs)[1])
+
+    def gauss_newton_hessian_of(self, sens) -> np.ndarray:
+        """`gauss_newton_hessian` for given sensitivities S = d theta / d u."""
         ocp = self.ocp
-        _, sens = self.trajectory(inputs)
         hessian = 2.0 * sens.T @ (ocp.error_weights[:, None] * sens)
         hessian += 2.0 * ocp.input_weight * ocp.difference.T @ ocp.difference
         return hessian + ocp.hessian_floor * np.eye(hessian.shape[0])
@@ -332,7 +361,7 @@ def solve_ocp(backend: OcpBackend, problem: ShootingProblem, previous_plan,
                   and problem.improves(np.clip(result.plan, *INPUT_BOUNDS), warm))
         return result, usable
 
-    if all(np.all(np.isfinite(value)) for value in (data.x0, data.reference, data.tau_ext,
+    if all(np.isfinite(value).all() for value in (data.x0, data.reference, data.tau_ext,
                                                       data.pitch)):
         try:
             constrained = (problem.ocp.joint_range_constraint == "always"

@@ -81,6 +81,13 @@ class SolveRecord:
     """Computation delay applied in the simulation: the command of this solve acts this long
     after time_s (Nmpc.command_timing: 0 for "start", Ts for "next_sample", the measured wall
     time rounded up to the release grid for "measured")."""
+    preparation_ms: float = 0.0
+    """Wall time of the preparation phase that followed this solve's command (the real-time
+    iteration with Nmpc.rti_preparation; 0 otherwise): computed after the command is out, so
+    it delays no command, but it must fit in the sample."""
+    prepared: bool = False
+    """This solve's feedback phase used a linearisation prepared before its measurement (the
+    real-time iteration): no rollout before the command."""
 
     def to_vector(self) -> np.ndarray:
         return np.array([float(status_code(value)) if f.name == "status" else float(value)

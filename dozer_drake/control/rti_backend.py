@@ -14,31 +14,43 @@ floor as the NLP solvers). `rti_iterations` > 1 repeats the step from the new pl
 SQP iterations) while the deadline leaves time and the last step moved an input by at least
 `rti_step_tolerance`.
 
-Preparation and feedback. In single shooting the measured state enters every predicted
-angle, so the linearisation depends on it. This backend re-linearises at the measured x0 in
-the feedback phase (one compiled rollout, tens of us) rather than prepare the linearisation
-at the predicted state and correct it with d x_k / d x0 (which the compiled rollout does not
-compute; the correction would be first order in the prediction's error and save only that
-one rollout). What does not depend on the measurement is prepared once, at construction: the
-QP is built once with MathematicalProgram and each solve only updates its coefficients (no
-program is built in the loop). So the whole real-time iteration is the feedback phase, and
-the record's wall_ms, the time that delays the command, is all of it.
+Preparation and feedback (Nmpc.rti_preparation, the default). In single shooting the measured
+state enters every predicted angle, so the linearisation depends on it. Once a sample's command
+is out, the preparation phase (`prepare`) predicts the next sample's state x^0 = f_d(x0, u_0)
+and takes the `rti_iterations` Gauss-Newton iterations on that predicted problem (the
+advanced-step RTI of Nurkanovic et al. 2019), its last rollout with d theta / d x0 too. The
+feedback phase, when the measurement x0 arrives, does no rollout: theta is corrected to first
+order, theta(x0) = theta(x^0) + d theta / d x0 (x0 - x^0), the cost's gradient is evaluated
+there with the newly previewed reference (eq. 15 is quadratic in theta: the reference enters
+exactly), and one QP is solved. Only the feedback delays the command (the record's wall_ms, what
+Nmpc.deadline_ms bounds); the preparation's time is the record's preparation_ms. Without a
+prepared linearisation (the first sample, a preparation stopped at its deadline, or
+rti_preparation False) every iteration runs at the measured state, in the feedback.
+What does not depend on the measurement at all is prepared once, at construction: the QP is
+built once with MathematicalProgram and each solve only updates its coefficients (no program is
+built in the loop).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 
-from dozer_drake.control.ocp import INPUT_BOUNDS, Ocp, ProgramResult, ShootingProblem
+from dozer_drake.control.ocp import (INPUT_BOUNDS, DeadlineReached, Ocp, ProgramResult,
+                                     ShootingProblem)
 from dozer_drake.control.records import QP_FAILED
 
 QP_TOLERANCE = 1e-7
 """OSQP's eps_abs/eps_rel and Clarabel's tolerances: OSQP's default 1e-3 is loose on the
 cost's scale (cost_scale 1e3): its error in du would be a visible wobble of the command."""
+
+
+def _all_finite(*arrays) -> bool:
+    return all(np.isfinite(a).all() for a in arrays)
 
 
 def make_qp_solver(settings):
@@ -63,6 +75,63 @@ def make_qp_solver(settings):
     return solver, options
 
 
+@dataclass(frozen=True)
+class PreparedIteration:
+    """The preparation phase's linearisation of the next solve, at a predicted model state."""
+
+    x0: np.ndarray
+    """The predicted model state x^0 the linearisation is at."""
+    plan: np.ndarray
+    """The inputs it is at (Nc): the feedback's QP steps from them."""
+    theta: np.ndarray
+    """Predicted theta_1..theta_Np at (x^0, plan)."""
+    input_sensitivity: np.ndarray
+    """d theta_k / d u_j (Np x Nc)."""
+    state_sensitivity: np.ndarray
+    """d theta_k / d x0 (Np x 6)."""
+    hessian: np.ndarray
+    """The Gauss-Newton Hessian of the cost at plan (Nc x Nc)."""
+    gradient: np.ndarray
+    """The predicted problem's cost gradient at plan (Nc): what the feedback takes as
+    stationary (see `feedback`)."""
+
+    @staticmethod
+    def _layout(prediction_horizon: int, control_horizon: int):
+        """The fields' shapes in `to_vector` order (after its leading marker)."""
+        np_, nc = prediction_horizon, control_horizon
+        return (("x0", (6,)), ("plan", (nc,)), ("theta", (np_,)),
+                ("input_sensitivity", (np_, nc)), ("state_sensitivity", (np_, 6)),
+                ("hessian", (nc, nc)), ("gradient", (nc,)))
+
+    @staticmethod
+    def size(prediction_horizon: int, control_horizon: int) -> int:
+        """The length of `to_vector` (its first entry marks a vector holding one)."""
+        return 1 + sum(math.prod(shape) for _, shape in
+                       PreparedIteration._layout(prediction_horizon, control_horizon))
+
+    def to_vector(self) -> np.ndarray:
+        return np.concatenate([[1.0]] + [np.ravel(getattr(self, name)) for name, _ in
+                                         self._layout(*self.input_sensitivity.shape)])
+
+    @classmethod
+    def from_vector(cls, vector, prediction_horizon: int, control_horizon: int):
+        """The linearisation a vector holds (views into it), or None (`none_vector`)."""
+        vector = np.asarray(vector, dtype=float)
+        if vector[0] != 1.0:
+            return None
+        values, offset = {}, 1
+        for name, shape in cls._layout(prediction_horizon, control_horizon):
+            count = math.prod(shape)
+            values[name] = vector[offset:offset + count].reshape(shape)
+            offset += count
+        return cls(**values)
+
+    @staticmethod
+    def none_vector(prediction_horizon: int, control_horizon: int) -> np.ndarray:
+        """The vector that holds no linearisation."""
+        return np.zeros(PreparedIteration.size(prediction_horizon, control_horizon))
+
+
 class RtiBackend:
     """Gauss-Newton QPs of the OCP through MathematicalProgram (settings: a scenario.Nmpc).
 
@@ -73,6 +142,8 @@ class RtiBackend:
 
     counts_iterations = False
     always_constrained = True
+    prepares = True
+    """The controller calls `prepare` after each command (with Nmpc.rti_preparation)."""
 
     def __init__(self, ocp: Ocp, settings):
         self._ocp = ocp
@@ -98,8 +169,12 @@ class RtiBackend:
         model's cost at plan + du)."""
         theta, sens = problem.trajectory(plan)
         cost, gradient = problem.cost_and_gradient(plan)
-        hessian = problem.gauss_newton_hessian(plan)
-        if not all(np.all(np.isfinite(a)) for a in (theta, sens, gradient, hessian)):
+        return self._solve_qp(plan, theta, sens, cost, gradient,
+                              problem.gauss_newton_hessian(plan))
+
+    def _solve_qp(self, plan, theta, sens, cost, gradient, hessian):
+        """The Gauss-Newton QP of a linearisation theta + S du at `plan` (see qp_step)."""
+        if not _all_finite(theta, sens, gradient, hessian):
             # A diverged rollout (see prediction.py's limit of validity); Drake's coefficient
             # updates would abort the process on it.
             return None, QP_FAILED, math.nan
@@ -111,9 +186,50 @@ class RtiBackend:
         self._joint.evaluator().UpdateCoefficients(sens, joint_lo - theta, joint_hi - theta)
         result = self._solver.Solve(self._prog, None, self._options)
         step = result.GetSolution(self._step)
-        if not (result.is_success() and np.all(np.isfinite(step))):
+        if not (result.is_success() and np.isfinite(step).all()):
             return None, result.get_solution_result().name, math.nan
         return step, result.get_solution_result().name, float(result.get_optimal_cost())
+
+    def feedback(self, problem: ShootingProblem, prepared: PreparedIteration) -> ProgramResult:
+        """The feedback phase: the prepared linearisation corrected to the measured state, and
+        one QP from the prepared plan (no rollout).
+
+        The prepared plan is taken as the predicted problem's optimum: the QP's gradient is the
+        measured problem's less the predicted one's, g(x0) - g(x^0) (a first-order change with
+        the measurement and the newly previewed reference), so the step is the plan's response
+        to what the measurement brought, with the box and the joint range (linearised at the
+        measured state) exact. What the preparation's line-searched iterations have not yet
+        converged stays for the next samples' preparations: an unguarded full Gauss-Newton step
+        here would oscillate near the velocity reversals, as the classic RTI does."""
+        theta = prepared.theta + prepared.state_sensitivity @ (problem.data.x0 - prepared.x0)
+        cost, gradient = problem.cost_and_gradient_of(theta, prepared.input_sensitivity,
+                                                      prepared.plan)
+        step, status, predicted = self._solve_qp(prepared.plan, theta,
+                                                 prepared.input_sensitivity, cost,
+                                                 gradient - prepared.gradient, prepared.hessian)
+        if step is None:
+            return ProgramResult(prepared.plan, False, status, math.nan, False, 0)
+        return ProgramResult(np.clip(prepared.plan + step, *INPUT_BOUNDS), True, status,
+                             predicted, False, 0)
+
+    def prepare(self, problem: ShootingProblem, start) -> PreparedIteration | None:
+        """The preparation phase on the predicted problem (made with state_sensitivity): its
+        Gauss-Newton iterations from `start`, then the linearisation at their plan (None if
+        its deadline stopped it or a rollout diverged)."""
+        try:
+            result = self.iterate(problem, start)
+            plan = result.plan if result.success else np.clip(start, *INPUT_BOUNDS)
+            theta, sens = problem.trajectory(plan)
+            state_sensitivity = problem.theta_state_sensitivity(plan)
+        except DeadlineReached:
+            return None
+        _, gradient = problem.cost_and_gradient_of(theta, sens, plan)
+        hessian = problem.gauss_newton_hessian_of(sens)
+        if not _all_finite(theta, sens, state_sensitivity, hessian, gradient):
+            return None
+        return PreparedIteration(np.array(problem.data.x0, dtype=float), np.array(plan),
+                                 theta.copy(), sens.copy(), state_sensitivity.copy(), hessian,
+                                 gradient)
 
     @staticmethod
     def _line_search(problem: ShootingProblem, plan, step, halvings: int = 3):
@@ -129,6 +245,13 @@ class RtiBackend:
         return plan, current
 
     def solve_program(self, problem: ShootingProblem, start, constrained: bool) -> ProgramResult:
+        """The feedback phase of a prepared solve, or `iterate` at the measured state."""
+        if problem.prepared is not None:
+            return self.feedback(problem, problem.prepared)
+        return self.iterate(problem, start)
+
+    def iterate(self, problem: ShootingProblem, start) -> ProgramResult:
+        """Up to rti_iterations Gauss-Newton QPs (with the line search) from `start`."""
         plan = np.clip(np.asarray(start, dtype=float), *INPUT_BOUNDS)
         status, cost, done, longest = QP_FAILED, math.nan, 0, 0.0
         for _ in range(self._settings.rti_iterations):

@@ -156,6 +156,10 @@ _axpy = _NAMESPACE["_axpy"]
 _rk4_combine = _NAMESPACE["rk4_combine"]
 
 
+STATE_COLUMNS = 6
+"""The sensitivity columns d x / d x0 that `_rollout_forward` puts first when asked."""
+
+
 @_njit()
 def _shift(sens, a, k_sens, out, columns):
     """out = sens + a k_sens over the first `columns` columns, without allocating."""
@@ -165,42 +169,47 @@ def _shift(sens, a, k_sens, out, columns):
 
 
 @_njit(inline="always")
-def _stage(constants, x, u, tau_ext, pitch, sens, index, jac, k_sens):
-    """One RK4 stage: the rates at x and their sensitivities k_sens = A sens + B e_index, over
-    the columns 0..index (the inputs after u_index have not acted yet: theirs are zero)."""
+def _stage(constants, x, u, tau_ext, pitch, sens, active, jac, k_sens):
+    """One RK4 stage: the rates at x and their sensitivities k_sens = A sens + B e_(active-1),
+    over the columns 0..active-1, the last of them the acting input's (the inputs after it have
+    not acted yet: theirs are zero)."""
     rates = _lumped_jacobian(constants, x[0], x[1], x[2], x[3], x[4], x[5], u, tau_ext, pitch,
                              jac)
     for i in range(6):
-        for j in range(index + 1):
+        for j in range(active):
             total = 0.0
             for m in range(6):
                 total += jac[i, m] * sens[m, j]
             k_sens[i, j] = total
-        k_sens[i, index] += jac[i, 6]
+        k_sens[i, active - 1] += jac[i, 6]
     return rates
 
 
 @_njit()
 def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pitch, states,
-                     sens_out, work):
-    """RK4 rollout with forward sensitivities d x / d u_j propagated stage by stage through the
-    analytic Jacobian (`prediction.lumped_jacobian`): real arithmetic, no allocation.
-    work holds scratch arrays: jac (6 x 7) then sens, s_stage, k1..k4 (6 x nc each).
+                     sens_out, work, first):
+    """RK4 rollout with forward sensitivities propagated stage by stage through the analytic
+    Jacobian (`prediction.lumped_jacobian`): real arithmetic, no allocation. The sensitivity
+    columns are d x / d x0_i for the `first` (0 or 6) leading ones, then d x / d u_j.
+    work holds scratch arrays: jac (6 x 7) then sens, s_stage, k1..k4 (6 x (first + nc) each).
 
     The four stages run as one loop over a single call of `_stage`, inlined: inlining saves
     passing the parameter namedtuples on every call, and a single call site keeps the kernel
     small, hence quick to compile."""
     nc = inputs.shape[0]
+    width = first + nc
     jac = work[0, :, :7]
-    sens, s_stage = work[1, :, :nc], work[2, :, :nc]
-    k_stages = work[3:7, :, :nc]  # the stages' sensitivity rates k1..k4
+    sens, s_stage = work[1, :, :width], work[2, :, :width]
+    k_stages = work[3:7, :, :width]  # the stages' sensitivity rates k1..k4
     sens[:, :] = 0.0
+    for i in range(first):
+        sens[i, i] = 1.0
     x = (x0[0], x0[1], x0[2], x0[3], x0[4], x0[5])
     h = step
     offsets = (0.0, 0.5 * h, 0.5 * h, h)  # RK4 stage i evaluates at x + offsets[i] f_{i-1}
     for k in range(horizon):
         index = min(k, nc - 1)
-        columns = index + 1
+        columns = first + index + 1
         u = inputs[index]
         for _ in range(substeps):
             f1 = f2 = f3 = f4 = rates = x
@@ -211,7 +220,7 @@ def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pi
                     x_stage = _axpy(x, offsets[i_stage], rates)
                     _shift(sens, offsets[i_stage], k_stages[i_stage - 1], s_stage, columns)
                     s_in = s_stage
-                rates = _stage(constants, x_stage, u, tau_ext, pitch, s_in, index, jac,
+                rates = _stage(constants, x_stage, u, tau_ext, pitch, s_in, columns, jac,
                                k_stages[i_stage])
                 if i_stage == 0:
                     f1 = rates
@@ -229,7 +238,7 @@ def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pi
                                              + k4[i, j])
         for i in range(6):
             states[k, i] = x[i]
-            for j in range(nc):
+            for j in range(width):
                 sens_out[k, i, j] = sens[i, j]
 
 
@@ -243,10 +252,10 @@ class CompiledRollout:
         self._constants = prediction.model_constants(
             params, smoothing, as_namedtuple(params.valve), as_namedtuple(params.cylinder),
             as_namedtuple(params.arm))
-        self._buffers = None
+        self._buffers = {}
         self._kernel = _rollout_forward
         # Compile (or load from the disk cache) now, not inside the first timed solve.
-        arguments = self._arguments(np.zeros(6), np.zeros(2), 1, 1e-3, 1, 0.0, 0.0)
+        arguments = self._arguments(np.zeros(6), np.zeros(2), 1, 1e-3, 1, 0.0, 0.0, 0)
         _rollout_forward(*arguments)
         # Every call passes arguments of these same types, so the compiled overload is called
         # directly, without the dispatcher resolving the nested parameter namedtuples' types on
@@ -254,20 +263,31 @@ class CompiledRollout:
         signature = tuple(numba.typeof(argument) for argument in arguments)
         self._kernel = _rollout_forward.overloads[signature].entry_point
 
-    def _arguments(self, x0, inputs, horizon, step, substeps, tau_ext, pitch):
+    def _arguments(self, x0, inputs, horizon, step, substeps, tau_ext, pitch, first):
         inputs = np.ascontiguousarray(inputs, dtype=float).ravel()
-        nc = inputs.size
-        if self._buffers is None or self._buffers[1].shape != (horizon, 6, nc):
-            self._buffers = (np.empty((horizon, 6)), np.empty((horizon, 6, nc)),
-                             np.empty((7, 6, max(nc, 7))))
-        states, sensitivity, work = self._buffers
+        width = first + inputs.size
+        key = (horizon, width)
+        if key not in self._buffers:
+            self._buffers[key] = (np.empty((horizon, 6)), np.empty((horizon, 6, width)),
+                                  np.empty((7, 6, max(width, 7))))
+        states, sensitivity, work = self._buffers[key]
         return (self._constants, np.ascontiguousarray(x0, dtype=float).ravel(), inputs,
                 int(horizon), float(step), int(substeps), float(tau_ext), float(pitch), states,
-                sensitivity, work)
+                sensitivity, work, int(first))
+
+    def _run(self, x0, inputs, horizon, step, substeps, tau_ext, pitch, first):
+        arguments = self._arguments(x0, inputs, horizon, step, substeps, tau_ext, pitch, first)
+        self._kernel(*arguments)
+        return arguments[8].copy(), arguments[9].copy()
 
     def rollout_with_sensitivity(self, x0, inputs, horizon, step, substeps, tau_ext, pitch):
         """States (horizon x 6) and d x_k / d u_j (horizon x 6 x Nc)."""
-        arguments = self._arguments(x0, inputs, horizon, step, substeps, tau_ext, pitch)
-        self._kernel(*arguments)
-        states, sensitivity, _ = self._buffers
-        return states.copy(), sensitivity.copy()
+        return self._run(x0, inputs, horizon, step, substeps, tau_ext, pitch, 0)
+
+    def rollout_with_state_sensitivity(self, x0, inputs, horizon, step, substeps, tau_ext,
+                                       pitch):
+        """States (horizon x 6), d x_k / d u_j (horizon x 6 x Nc) and d x_k / d x0
+        (horizon x 6 x 6), from one rollout."""
+        states, sensitivity = self._run(x0, inputs, horizon, step, substeps, tau_ext, pitch,
+                                        STATE_COLUMNS)
+        return states, sensitivity[:, :, STATE_COLUMNS:], sensitivity[:, :, :STATE_COLUMNS]

@@ -325,6 +325,21 @@ class PredictionModel:
         sensitivity = np.moveaxis(states.imag / COMPLEX_STEP, 0, -1)
         return values, sensitivity
 
+    def rollout_with_state_sensitivity(self, x0, inputs, horizon: int, tau_ext=0.0, pitch=0.0):
+        """States (horizon x 6), d x_k / d u_j (horizon x 6 x Nc) and d x_k / d x0
+        (horizon x 6 x 6): what the real-time iteration's preparation phase linearises."""
+        inputs = np.asarray(inputs, dtype=float)
+        x0 = np.asarray(x0, dtype=float)
+        if self._compiled is not None:
+            return self._compiled.rollout_with_state_sensitivity(
+                x0, inputs, horizon, self._step, self.substeps, float(tau_ext), float(pitch))
+        values, input_sensitivity = self.rollout_with_sensitivity(x0, inputs, horizon,
+                                                                  tau_ext, pitch)
+        perturbed = x0[None, :] + 1j * COMPLEX_STEP * np.eye(6)
+        batch = np.broadcast_to(inputs.astype(complex), (6, inputs.size))
+        states = self.rollout(perturbed, batch, horizon, tau_ext, pitch)  # 6 x horizon x 6
+        return values, input_sensitivity, np.moveaxis(states.imag / COMPLEX_STEP, 0, -1)
+
 
 def model_state(theta, theta_dot, p_a_pa, p_b_pa, x_v, x_v_dot) -> np.ndarray:
     """The prediction model's state vector from measured signals (pressures in Pa)."""

@@ -9,8 +9,10 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from dozer_drake.control.backends import make_backend
-from dozer_drake.control.ocp import Ocp, OcpData, ShootingProblem, delayed_reference, solve_ocp
+from dozer_drake.control.ocp import (Ocp, OcpData, ShootingProblem, delayed_reference,
+                                     shifted_plan, solve_ocp)
 from dozer_drake.control.records import SolveRecord, no_solve_yet
+from dozer_drake.control.rti_backend import PreparedIteration
 from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
 from dozer_drake.model.backends import make_prediction_model
 from dozer_drake.model.prediction import ModelSmoothing, model_state
@@ -60,9 +62,14 @@ class NmpcController(LeafSystem):
       command: the valve command u in [-1, 1], held between samples.
       solve_record: the latest solve's `SolveRecord` as a vector (`SolveRecord.to_vector`);
         time_s is NaN before the first solve.
+    With the real-time iteration's preparation (settings.rti_preparation), each update ends,
+    once the command is set, with the preparation phase of the next solve: the linearisation at
+    the state predicted for the next sample (`prepare`), which that solve's feedback phase uses.
+
     Discrete state: the applied command (1), the current plan (Nc), the latest record;
     with a delayed command: [pending command, release instant (s; inf once released), applied
-    delay of the last solve (s)].
+    delay of the last solve (s)]; with the RTI's preparation, the prepared linearisation
+    (`PreparedIteration.to_vector`).
     """
 
     def __init__(self, model_params, settings, joint_range):
@@ -96,6 +103,10 @@ class NmpcController(LeafSystem):
         self.DeclareStateOutputPort("command", self._command_index)
         self.DeclareStateOutputPort("solve_record", self._record_index)
         self.DeclarePeriodicDiscreteUpdateEvent(settings.sample_time_s, 0.0, self._update)
+        self._prepares = settings.rti_preparation and getattr(self.backend, "prepares", False)
+        if self._prepares:
+            self._prepared_index = self.DeclareDiscreteState(PreparedIteration.none_vector(
+                settings.prediction_horizon, settings.control_horizon))
         self._release_period_s = 1e-3 * settings.command_release_period_ms
         if settings.command_timing != "start":
             self._pending_index = self.DeclareDiscreteState(np.array([0.0, math.inf, 0.0]))
@@ -109,39 +120,71 @@ class NmpcController(LeafSystem):
         return self.backend.solver_options()
 
     def problem_at(self, x0, reference, tau_ext: float = 0.0, pitch: float = 0.0,
-                   deadline: float = math.inf):
+                   deadline: float = math.inf, prepared: PreparedIteration | None = None,
+                   state_sensitivity: bool = False):
         """The OCP for a model state x0 (pressures in MPa, see prediction.model_state) and a
         reference, as this controller evaluates it (deadline: a time.perf_counter instant)."""
         return ShootingProblem(self.model, self.ocp, OcpData(np.asarray(x0, dtype=float),
                                                              np.asarray(reference, dtype=float),
                                                              float(tau_ext), float(pitch)),
-                               self._tracking_cost, deadline)
+                               self._tracking_cost, deadline, prepared, state_sensitivity)
 
-    def solve(self, t: float, state, reference, tau_ext, previous_plan, pitch=0.0,
-              delay_s: float = 0.0, held_command: float = 0.0):
-        """One NMPC step from a measured state (pressures in Pa): returns (plan, record).
-        delay_s: the expected delay before the plan's first input acts, over which the model
-        predicts with held_command (0: from the measured state, as command_timing "start")."""
-        start = time.perf_counter()
+    def initial_state(self, state, reference, tau_ext, pitch, delay_s: float = 0.0,
+                      held_command: float = 0.0):
+        """The model state a solve starts from and its reference: the measured state (pressures
+        in Pa), or with delay_s > 0 the state predicted delay_s later with held_command acting
+        until then, against the reference shifted as far."""
         x0 = model_state(*state)
         if delay_s > 0.0 and np.all(np.isfinite(x0)):
             x0 = self.model.advance(x0, held_command, delay_s, tau_ext, pitch)
             reference = delayed_reference(reference, delay_s / self.settings.sample_time_s)
+        return x0, reference
+
+    def solve(self, t: float, state, reference, tau_ext, previous_plan, pitch=0.0,
+              delay_s: float = 0.0, held_command: float = 0.0,
+              prepared: PreparedIteration | np.ndarray | None = None):
+        """One NMPC step from a measured state (pressures in Pa): returns (plan, record).
+        delay_s: the expected delay before the plan's first input acts, over which the model
+        predicts with held_command (0: from the measured state, as command_timing "start").
+        prepared: the real-time iteration's linearisation of this solve (`prepare`), or the
+        vector that holds it (decoded here, inside the solve's time)."""
+        start = time.perf_counter()
+        if isinstance(prepared, np.ndarray):
+            prepared = PreparedIteration.from_vector(prepared, self.ocp.prediction_horizon,
+                                                     self.ocp.control_horizon)
+        x0, reference = self.initial_state(state, reference, tau_ext, pitch, delay_s,
+                                           held_command)
         problem = self.problem_at(x0, reference, tau_ext, pitch,
-                                  start + self.settings.deadline_s)
+                                  start + self.settings.deadline_s, prepared)
         result = solve_ocp(self.backend, problem, previous_plan,
                            self.settings.warm_start_gauss_newton_steps)
         record = SolveRecord(t, 1e3 * (time.perf_counter() - start), result.success,
                              result.status, result.effort, result.cost, float(result.plan[0]),
                              result.fallback, result.inexact, result.model_ms,
-                             result.joint_constrained, result.deadline_stop)
+                             result.joint_constrained, result.deadline_stop,
+                             prepared=prepared is not None)
         return result.plan, record
+
+    def prepare(self, x0, reference, tau_ext, pitch, plan,
+                deadline: float = math.inf) -> PreparedIteration | None:
+        """The real-time iteration's preparation phase for the solve one sample after the one
+        that started from model state x0 with this reference and returned `plan`: the
+        linearisation at the predicted state f_d(x0, u_0), from the shifted plan (None if it
+        could not be made by the deadline, a time.perf_counter instant)."""
+        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(reference))):
+            return None
+        ts = self.settings.sample_time_s
+        predicted = self.model.advance(x0, float(plan[0]), ts, tau_ext, pitch)
+        problem = self.problem_at(predicted, delayed_reference(reference, 1.0), tau_ext, pitch,
+                                  deadline, state_sensitivity=True)
+        return self.backend.prepare(problem, shifted_plan(plan))
 
     @staticmethod
     def _optional(port, context) -> float:
         return float(port.Eval(context)[0]) if port.HasValue(context) else 0.0
 
     def _update(self, context, discrete_state):
+        begin = time.perf_counter()
         timing, t = self.settings.command_timing, context.get_time()
         command = context.get_discrete_state(self._command_index).GetAtIndex(0)
         delay_s = 0.0
@@ -152,12 +195,16 @@ class NmpcController(LeafSystem):
                 command = pending
             # The command that acts until this solve's one does, and when that will be.
             delay_s = self.settings.sample_time_s if timing == "next_sample" else last_delay
-        plan, record = self.solve(
-            t, self._state_in.Eval(context), self._reference_in.Eval(context),
-            self._optional(self._tau_ext_in, context),
-            context.get_discrete_state(self._plan_index).CopyToVector(),
-            self._optional(self._pitch_in, context),
-            delay_s if self.settings.delay_compensation else 0.0, command)
+        delay_s = delay_s if self.settings.delay_compensation else 0.0
+        state, reference = self._state_in.Eval(context), self._reference_in.Eval(context)
+        tau_ext, pitch = (self._optional(self._tau_ext_in, context),
+                          self._optional(self._pitch_in, context))
+        prepared = (context.get_discrete_state(self._prepared_index).CopyToVector()
+                    if self._prepares else None)
+        held_command = command
+        plan, record = self.solve(t, state, reference, tau_ext,
+                                  context.get_discrete_state(self._plan_index).CopyToVector(),
+                                  pitch, delay_s, held_command, prepared)
         if timing == "start":
             command = plan[0]
         else:
@@ -172,6 +219,19 @@ class NmpcController(LeafSystem):
                 [plan[0], t + applied_delay, applied_delay])
         discrete_state.get_mutable_vector(self._command_index).SetAtIndex(0, command)
         discrete_state.get_mutable_vector(self._plan_index).SetFromVector(plan)
+        if self._prepares:  # the command is out: prepare the next solve
+            preparation_start = time.perf_counter()
+            x0, reference = self.initial_state(state, reference, tau_ext, pitch, delay_s,
+                                               held_command)
+            # By the next sample less the feedback's own deadline.
+            window = self.settings.sample_time_s - self.settings.deadline_s
+            next_prepared = self.prepare(x0, reference, tau_ext, pitch, plan,
+                                         begin + window if math.isfinite(window) else math.inf)
+            discrete_state.get_mutable_vector(self._prepared_index).SetFromVector(
+                PreparedIteration.none_vector(self.ocp.prediction_horizon,
+                                              self.ocp.control_horizon)
+                if next_prepared is None else next_prepared.to_vector())
+            record.preparation_ms = 1e3 * (time.perf_counter() - preparation_start)
         discrete_state.get_mutable_vector(self._record_index).SetFromVector(record.to_vector())
 
     def _release(self, context, discrete_state):
