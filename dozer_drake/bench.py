@@ -12,7 +12,11 @@ Each configuration runs the whole closed-loop scenario (`outputs.resolve_scenari
   drake-snopt        SNOPT through MathematicalProgram, numba prediction model (the default)
   drake-ipopt        IPOPT (limited-memory Hessian) through MathematicalProgram, numba model
   drake-rti          the real-time iteration: Gauss-Newton QPs (OSQP) through
-                     MathematicalProgram (dozer_drake.control.rti_backend), numba model
+                     MathematicalProgram (dozer_drake.control.rti_backend), numba model;
+                     its preparation phase (after each command) linearises at the predicted
+                     state, its feedback phase (the solve time) is one QP with no rollout
+  drake-sqp-gn       the same QPs without a preparation phase: up to 5 line-searched
+                     Gauss-Newton iterations at the measured state, all before the command
   drake-snopt-numpy  SNOPT with the numpy prediction model (the reference backend; slow)
   casadi-ipopt       the identical OCP in CasADi, IPOPT with the exact Hessian on the fully
                      expanded SX graph (control.casadi_backend; the `casadi` extra)
@@ -30,10 +34,12 @@ its input-move penalty includes the first move against the last applied input); 
 README.
 
 Per run it reports, from the controller's solve log: the solve wall times (median, p95, p99,
-max, in ms, each solve's set-up and preconditioner included), the mean solver effort per solve
-(SolveRecord.cost_evaluations: prediction-model rollouts for the Drake configurations, IPOPT
-iterations for casadi-ipopt), the deadline misses (solves that returned later than Nmpc.deadline_ms), the share of the
-solve time spent in those rollouts
+max, in ms, each solve's set-up and preconditioner included: the time from the measurement to
+the command), the preparation phase's median and p99 (`prep ms`, drake-rti only: run after the
+command, it delays none), the mean solver effort per solve (SolveRecord.cost_evaluations:
+prediction-model rollouts for the Drake configurations, the solver's iterations for the
+peers), the deadline misses (solves that returned later than Nmpc.deadline_ms), the share of
+the solve time spent in those rollouts
 (`model_time_share`, from SolveRecord.model_ms: the rest is SNOPT or IPOPT, Drake's
 MathematicalProgram and the Python callbacks), and the fallbacks (failed solves); from the run:
 the simulation wall time and real-time factor (simulated s per wall s, build excluded;
@@ -76,6 +82,8 @@ OURS = {
     "drake-snopt": {"solver": "snopt", "model_backend": "numba"},
     "drake-ipopt": {"solver": "ipopt", "model_backend": "numba"},
     "drake-rti": {"solver": "rti", "model_backend": "numba"},
+    "drake-sqp-gn": {"solver": "rti", "model_backend": "numba", "rti_preparation": False,
+                     "rti_iterations": 5},
     "drake-snopt-numpy": {"solver": "snopt", "model_backend": "numpy"},
 }
 """This project's configurations: the Nmpc fields each one sets."""
@@ -97,7 +105,7 @@ ACADOS_PAIRS = (("drake-rti", "acados-rti"), ("drake-snopt", "acados-sqp"))
 against full SQP."""
 
 DEFAULT_SCENARIOS = ("stationary", "trench")
-DEFAULT_CONFIGS = ("drake-snopt", "drake-ipopt", "drake-rti", *PEERS)
+DEFAULT_CONFIGS = ("drake-snopt", "drake-ipopt", "drake-rti", "drake-sqp-gn", *PEERS)
 BASELINE = "drake-snopt"
 SCALING_CONFIGS = ("drake-snopt", "acados-sqp", "casadi-sqp-gn-jit")
 """--scaling's default: ours, and the fastest full-solve peers of the first benchmark."""
@@ -107,7 +115,7 @@ drake-snopt's in the same scenario and run."""
 
 STAT_KEYS = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve_ms_max",
              "iterations_mean", "model_time_share", "rollout_us_median", "failures", "inexact",
-             "deadline_misses",
+             "deadline_misses", "preparation_ms_median", "preparation_ms_p99",
              "setup_s", "wall_s",
              "realtime_factor",
              "world_error_max_m", "world_error_rms_m", "edge_dz_vs_snopt_max_m")
@@ -177,7 +185,8 @@ def run_statistics(result, setup_s: float) -> dict:
         **{key: solves[key] for key in ("solves", "solve_ms_median", "solve_ms_p95",
                                         "solve_ms_p99", "solve_ms_max",
                                         "model_time_share", "rollout_us_median",
-                                        "deadline_misses")},
+                                        "deadline_misses", "preparation_ms_median",
+                                        "preparation_ms_p99")},
         # The effort per solve: the solver's iterations for a peer, model rollouts for ours.
         "iterations_mean": (solves["solver_iterations_mean"]
                             if solves["rollouts_mean"] is None else solves["rollouts_mean"]),
@@ -337,6 +346,10 @@ def _mm(value):
     return "-" if value is None else f"{1e3 * value:.3f}"
 
 
+def _ms(value):
+    return "-" if value is None else f"{value:.2f}"
+
+
 def _us(value):
     return "-" if value is None else f"{value:.0f}"
 
@@ -359,7 +372,8 @@ def mark_tracking(rows: list[dict], baseline: str = BASELINE) -> None:
 def format_table(rows: list[dict]) -> str:
     """The rows as a fixed-width table (times in ms, errors in mm, edge differences in um)."""
     header = (f"{'scenario':<11} {'config':<18} {'solves':>6} {'med ms':>8} {'p95 ms':>8} "
-              f"{'p99 ms':>8} {'max ms':>8} {'miss':>4} {'it/sol':>7} {'model':>5} "
+              f"{'p99 ms':>8} {'max ms':>8} {'miss':>4} {'prep ms':>7} {'it/sol':>7} "
+              f"{'model':>5} "
               f"{'us/rol':>6} {'fail':>4} {'inex':>4} {'setup s':>7} "
               f"{'wall s':>7} {'RTF':>6} {'err max mm':>10} {'err rms mm':>10} "
               f"{'dz vs snopt um':>14} {'tracks':>6}")
@@ -369,7 +383,8 @@ def format_table(rows: list[dict]) -> str:
         lines.append(
             f"{r['scenario']:<11} {r['config']:<18} {r['solves']:>6d} "
             f"{r['solve_ms_median']:>8.2f} {r['solve_ms_p95']:>8.2f} {r['solve_ms_p99']:>8.2f} "
-            f"{r['solve_ms_max']:>8.2f} {r['deadline_misses']:>4d} {r['iterations_mean']:>7.1f} "
+            f"{r['solve_ms_max']:>8.2f} {r['deadline_misses']:>4d} "
+            f"{_ms(r.get('preparation_ms_median')):>7} {r['iterations_mean']:>7.1f} "
             f"{100 * r['model_time_share']:>4.0f}% {_us(r['rollout_us_median']):>6} "
             f"{r['failures']:>4d} "
             f"{r['inexact']:>4d} "

@@ -20,16 +20,21 @@ DURATION_S = 0.6
 CHUNK_S = 0.05
 """Both kinds of run advance in the same steps, so that their integrators step alike; 0.05 s
 is not a multiple of Ts, so the turns change hands between two NMPC samples too."""
-TIMED = ("wall_ms", "model_ms")
+TIMED = ("wall_ms", "model_ms", "preparation_ms")
 """Record fields that measure this machine's wall time, not the run."""
 
 
-def _scenarios():
+SOLVERS = ("snopt", "rti")
+"""The real-time iteration keeps its prepared linearisation in the Context too."""
+
+
+def _scenarios(solver):
     base = resolve_scenario("trench_terrain")
     # No deadline: runs compared bit for bit must not depend on how fast the machine is.
     base = dataclasses.replace(base, duration_s=DURATION_S,
                                estimator=dataclasses.replace(base.estimator, enabled=True),
-                               nmpc=dataclasses.replace(base.nmpc, deadline_ms=math.inf))
+                               nmpc=dataclasses.replace(base.nmpc, deadline_ms=math.inf,
+                                                        solver=solver))
     # The second run starts from other chamber pressures: another trajectory, same diagram.
     return base, dataclasses.replace(base, initial_pressure_a_pa=2.5e6)
 
@@ -55,21 +60,22 @@ def _chunks():
     return np.arange(CHUNK_S, DURATION_S + 1e-9, CHUNK_S)
 
 
-@pytest.fixture(scope="module")
-def separate_runs():
-    """Each scenario on a diagram of its own."""
+@pytest.fixture(scope="module", params=SOLVERS)
+def separate_runs(request):
+    """Each scenario on a diagram of its own: (solver, logs of each)."""
     runs = []
-    for scenario in _scenarios():
+    for scenario in _scenarios(request.param):
         diagram = build_diagram(scenario)
         simulator = _simulator(diagram, scenario)
         for t in _chunks():
             simulator.AdvanceTo(t)
         runs.append(_logs(diagram, scenario, simulator.get_context()))
-    return runs
+    return request.param, runs
 
 
 def test_one_diagram_two_interleaved_contexts_log_as_separate_runs(separate_runs):
-    scenarios = _scenarios()
+    solver, separate_runs = separate_runs
+    scenarios = _scenarios(solver)
     diagram = build_diagram(scenarios[0])
     simulators = [_simulator(diagram, scenario) for scenario in scenarios]
     for t in _chunks():
@@ -90,7 +96,8 @@ def test_a_reused_diagram_starts_clean(separate_runs):
     """A worker reusing a diagram: the second of two runs on it, from a new Simulator (a new
     Context), repeats the run on a fresh diagram exactly: nothing of the first run survives
     on the systems."""
-    scenario = _scenarios()[0]
+    solver, separate_runs = separate_runs
+    scenario = _scenarios(solver)[0]
     diagram = build_diagram(scenario)
     for _ in range(2):
         simulator = _simulator(diagram, scenario)

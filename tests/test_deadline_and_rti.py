@@ -14,8 +14,10 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from nmpc_states import holding_state_pa, to_measured, to_model
 
-from dozer_drake.control.ocp import DEADLINE_RESERVE_S, delayed_reference, shifted_plan
+from dozer_drake.control.ocp import (DEADLINE_RESERVE_S, delayed_reference,
+                                     predicted_reference, shifted_plan)
 from dozer_drake.control.records import DEADLINE, SolveLog
+from dozer_drake.control.rti_backend import PreparedIteration
 from dozer_drake.model import physics
 from dozer_drake.model.prediction import ModelSmoothing, PredictionModel
 from dozer_drake.parameters import MachineParams
@@ -242,6 +244,132 @@ def test_rti_closed_loop_on_the_prediction_model_converges(line_search):
     assert errors[-1] < 0.01 * errors[0]
 
 
+# --- The real-time iteration's preparation and feedback phases ----------------------------
+
+
+def test_prepared_iteration_round_trips_through_its_context_vector():
+    rng = np.random.default_rng(7)
+    prepared = PreparedIteration(rng.normal(size=6), rng.normal(size=NC), rng.normal(size=NP),
+                                 rng.normal(size=(NP, NC)), rng.normal(size=(NP, 6)),
+                                 rng.normal(size=(NC, NC)), rng.normal(size=NC))
+    vector = prepared.to_vector()
+    assert vector.shape == (PreparedIteration.size(NP, NC),)
+    back = PreparedIteration.from_vector(vector, NP, NC)
+    for name in ("x0", "plan", "theta", "input_sensitivity", "state_sensitivity", "hessian",
+                 "gradient"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(prepared, name))
+    assert PreparedIteration.from_vector(PreparedIteration.none_vector(NP, NC), NP, NC) is None
+
+
+def test_predicted_reference_is_exact_for_a_steadily_drifting_preview():
+    """A preview theta_ref(t_k + j Ts) = a + b (k + j) + c k: shifting alone misses the drift
+    c per sample; the prediction from two previews is exact (both affine)."""
+    j = np.arange(1, NP + 1)
+
+    def preview(k):
+        return 0.1 + 2e-3 * (k + j) + 5e-4 * k
+
+    np.testing.assert_allclose(predicted_reference(preview(4), preview(3)), preview(5),
+                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(predicted_reference(preview(4)), preview(5) - 5e-4, atol=1e-15)
+    nan = np.full(NP, np.nan)
+    np.testing.assert_array_equal(predicted_reference(preview(4), nan),
+                                  predicted_reference(preview(4)))
+
+
+def _prepared_at(controller, x_hat, reference_hat, plan):
+    """The preparation of a solve at x_hat, from a problem whose prediction lands there."""
+    problem = controller.problem_at(x_hat, reference_hat, state_sensitivity=True)
+    return controller.backend.prepare(problem, plan)
+
+
+def test_feedback_step_is_the_linear_response_to_the_measurement():
+    """With no bound active, the feedback's step from the prepared plan u is
+    -H^-1 (g(x0, ref) - g(x^0, ref^)) with g = 2 S^T W (theta - ref) + 2 R D^T D u and theta
+    linearised in x0: computed here from an independent (complex-step) model."""
+    controller = NmpcController(P, RTI, JOINT_RANGE)
+    x_hat = to_model(holding_state_pa(0.05))
+    reference_hat = np.linspace(0.0503, 0.052, NP)
+    plan = np.array([-0.05, -0.04, -0.03, -0.02, -0.02])
+    prepared = _prepared_at(controller, x_hat, reference_hat, plan)
+    model = _independent_model()
+    _, s_u, s_x = model.rollout_with_state_sensitivity(x_hat, prepared.plan, NP)
+    s_u, s_x = s_u[:, 0, :], s_x[:, 0, :]
+    dx = np.array([2e-4, 1e-3, 0.02, -0.01, 1e-4, 0.0])
+    d_reference = 1e-4 * np.linspace(0.0, 1.0, NP)
+    w = controller.ocp.error_weights
+    hessian = (2.0 * s_u.T @ (w[:, None] * s_u) + 2.0 * controller.ocp.input_weight
+               * controller.ocp.difference.T @ controller.ocp.difference
+               + controller.ocp.hessian_floor * np.eye(NC))
+    expected = -np.linalg.solve(hessian, 2.0 * s_u.T @ (w * (s_x @ dx - d_reference)))
+    assert np.max(np.abs(expected)) > 1e-3  # a step that a wrong term would change
+    plan_fb, record = controller.solve(0.0, to_measured(x_hat + dx), reference_hat
+                                       + d_reference, 0.0, plan, prepared=prepared)
+    assert record.prepared and record.success and record.cost_evaluations == 0
+    np.testing.assert_allclose(plan_fb - prepared.plan, expected, rtol=1e-3,
+                               atol=1e-4 * np.max(np.abs(expected)))
+    # At the prepared state and reference themselves the feedback leaves the plan.
+    plan_same, _ = controller.solve(0.0, to_measured(x_hat), reference_hat, 0.0, plan,
+                                    prepared=prepared)
+    np.testing.assert_allclose(plan_same, prepared.plan, atol=1e-6)
+
+
+def test_feedback_linearisation_error_is_second_order_in_the_state_error():
+    """theta(x^0) + d theta/d x0 (x0 - x^0) against the rollout from x0: the error falls by
+    more than 3 when the state error halves (first-order correct: a wrong d theta / d x0
+    leaves an error that only halves; here, across the model's smoothed kinks, it falls by 6
+    to 10), and it is a small part of the correction itself."""
+    controller = NmpcController(P, RTI, JOINT_RANGE)
+    x_hat = to_model(holding_state_pa(0.05))
+    x_hat[4] = 0.2  # the spool open: the pressures and the joint move
+    prepared = _prepared_at(controller, x_hat, np.full(NP, 0.06), np.full(NC, -0.3))
+    model = _independent_model()
+    direction = np.array([1e-3, 1e-2, 0.2, -0.1, 5e-3, 0.1])
+    errors, corrections = [], []
+    for scale in (1.0, 0.5, 0.25):
+        x0 = x_hat + scale * direction
+        correction = prepared.state_sensitivity @ (x0 - x_hat)
+        corrections.append(np.max(np.abs(correction)))
+        errors.append(np.max(np.abs(prepared.theta + correction
+                                    - model.rollout(x0, prepared.plan, NP)[:, 0])))
+    assert errors[0] > 1e-9  # a measurable nonlinearity
+    assert errors[0] / errors[1] > 3.0 and errors[1] / errors[2] > 3.0, errors
+    assert errors[2] < 0.01 * corrections[2], (errors, corrections)
+
+
+def test_prepared_rti_closed_loop_on_the_prediction_model_converges():
+    """As the RTI closed-loop test, each solve's feedback from the previous sample's
+    preparation: no rollout between the measurement and the command after the first."""
+    controller = NmpcController(P, RTI, JOINT_RANGE)
+    plant = _independent_model()
+    theta0 = 0.05
+    x = to_model(holding_state_pa(theta0))
+    reference = np.full(NP, theta0 + 0.02)
+    plan, prepared, previous_reference, errors = np.zeros(NC), None, None, []
+    for k in range(50):
+        plan, record = controller.solve(k * TS, to_measured(x), reference, 0.0, plan,
+                                        prepared=prepared)
+        assert record.success and not record.fallback, record
+        assert record.prepared == (k > 0)
+        assert record.cost_evaluations == (0 if k > 0 else record.cost_evaluations)
+        prepared, rollouts = controller.prepare(to_model(to_measured(x)), reference, 0.0, 0.0,
+                                                plan, previous_reference=previous_reference)
+        assert prepared is not None and 1 <= rollouts <= 5
+        previous_reference = reference
+        x = plant.step(x, plan[0])
+        errors.append(abs(reference[0] - x[0]))
+    assert np.all(np.array(errors[24:]) < 1e-4)
+    assert errors[-1] < 0.01 * errors[0]
+
+
+def test_a_preparation_past_its_deadline_prepares_nothing():
+    controller = NmpcController(P, RTI, JOINT_RANGE)
+    x0 = to_model(holding_state_pa(0.05))
+    prepared, rollouts = controller.prepare(x0, np.full(NP, 0.06), 0.0, 0.0, np.zeros(NC),
+                                            deadline=time.perf_counter())
+    assert prepared is None and rollouts == 0
+
+
 # --- Command timing -----------------------------------------------------------------------
 
 
@@ -301,3 +429,24 @@ def test_measured_applies_each_command_at_its_solve_time_plus_the_wall_time():
         acting = [r for r in solves if r.time_s + 1e-3 * r.delay_ms < t]
         expected = acting[-1].command if acting else 0.0
         assert value == expected, (t, value, expected)
+
+
+def test_the_diagram_runs_each_preparation_after_its_command_and_keeps_it_in_the_context():
+    """In the diagram, every solve after the first is a feedback phase on the preparation the
+    previous update made: the same commands as the phases called in turn by hand."""
+    solves, _, _ = _timing_diagram(RTI, TS)
+    assert [r.prepared for r in solves] == [False] + [True] * (len(solves) - 1)
+    assert all(r.preparation_ms > 0 and r.preparation_rollouts >= 1 for r in solves)
+    assert all(r.cost_evaluations == 0 for r in solves[1:])
+    controller = NmpcController(P, RTI, JOINT_RANGE)
+    theta0 = 0.05
+    state = holding_state_pa(theta0)
+    plan, prepared, previous_reference = np.zeros(NC), None, None
+    for record in solves:
+        reference = theta0 + 2e-4 * np.arange(1, NP + 1) + 0.01 * record.time_s
+        plan, by_hand = controller.solve(record.time_s, state, reference, 0.0, plan,
+                                         prepared=prepared)
+        assert by_hand.command == record.command, record.time_s
+        prepared, _ = controller.prepare(to_model(state), reference, 0.0, 0.0, plan,
+                                         previous_reference=previous_reference)
+        previous_reference = reference

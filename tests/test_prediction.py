@@ -395,6 +395,39 @@ def test_compiled_and_numpy_rollouts_agree(name, x0, inputs):
     assert np.all(np.max(np.abs(sens_nb - sens_np), axis=(0, 2)) <= 1e-9 * sens_scale)
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("name, x0, inputs", SENSITIVITY_CASES,
+                         ids=[c[0] for c in SENSITIVITY_CASES])
+def test_state_sensitivities_equal_finite_differences(name, x0, inputs, backend):
+    """d x_k / d x0 (the real-time iteration's preparation phase) against Richardson-extrapolated
+    central differences of the numpy rollout in each state, with a load torque and a pitch;
+    the input sensitivities of the same call equal `rollout_with_sensitivity`'s."""
+    if backend == "numba":
+        pytest.importorskip("numba")
+    model = _model()
+    tau_ext, pitch = 3.0e4, -0.04
+    tested = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, backend)
+    states, input_sens, state_sens = tested.rollout_with_state_sensitivity(
+        x0, inputs, NP, tau_ext, pitch)
+    assert state_sens.shape == (NP, 6, 6)
+    expected_states, expected_input_sens = tested.rollout_with_sensitivity(
+        x0, inputs, NP, tau_ext, pitch)
+    np.testing.assert_array_equal(states, expected_states)
+    np.testing.assert_array_equal(input_sens, expected_input_sens)
+
+    def central(i, h):
+        e = np.zeros(6)
+        e[i] = h * max(abs(x0[i]), 1e-2)  # relative steps: the states' scales differ
+        return (model.rollout(x0 + e, inputs, NP, tau_ext, pitch)
+                - model.rollout(x0 - e, inputs, NP, tau_ext, pitch)) / (2 * e[i])
+
+    expected = np.stack([(4.0 * central(i, 1e-5) - central(i, 2e-5)) / 3.0 for i in range(6)],
+                        axis=-1)
+    scale = np.max(np.abs(expected), axis=(0, 2))
+    relative = np.max(np.abs(state_sens - expected), axis=(0, 2)) / scale
+    assert np.all(relative < 1e-6), relative
+
+
 @pytest.mark.parametrize("name, x0, inputs", SENSITIVITY_CASES,
                          ids=[c[0] for c in SENSITIVITY_CASES])
 def test_lumped_jacobian_equals_the_complex_step_jacobian(name, x0, inputs):

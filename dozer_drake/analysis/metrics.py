@@ -54,6 +54,10 @@ METRIC_NOTES = {
                        "deadline_ms), negative when every solve kept it",
     "deadline_stops": "solves stopped at the deadline (they returned within it and applied "
                       "their best feasible plan, or the shifted plan: see solver_failures)",
+    "preparation_ms": "solver 'rti' with Nmpc.rti_preparation: wall time of the preparation "
+                      "phase run after each command (the next solve's linearisation at the "
+                      "predicted state): it delays no command, solve_ms (the feedback phase) "
+                      "does; prepared_solves counts the solves whose feedback used one; ms",
     "delay_ms": "computation delay applied in the simulation: from a solve's start to the "
                 "instant its command acts (Nmpc.command_timing; 0 for 'start')",
     "realtime_factor": "simulated s per wall s (> 1: faster than real time)",
@@ -106,7 +110,9 @@ def solve_metrics(result: SimulationResult) -> dict:
             "rollout_us_median",
             "joint_constrained_solves",
             "deadline_ms", "deadline_misses", "deadline_overshoot_max_ms", "deadline_stops",
-            "delay_ms_median", "delay_ms_max")
+            "delay_ms_median", "delay_ms_max",
+            "preparation_ms_median", "preparation_ms_p99", "preparation_ms_max",
+            "preparation_rollouts_mean", "prepared_solves")
     log = result.solve_log
     if log is None or not log.records:
         return dict.fromkeys(keys)
@@ -131,6 +137,23 @@ def solve_metrics(result: SimulationResult) -> dict:
         "rollout_us_median": None if peer else _rollout_us_median(log),
         "joint_constrained_solves": int(np.sum(log.array("joint_constrained"))),
         **deadline_metrics(log, result.scenario.nmpc.deadline_s),
+        **preparation_metrics(log),
+    }
+
+
+def preparation_metrics(log) -> dict:
+    """The real-time iteration's preparation phases (see METRIC_NOTES); None without any."""
+    preparation_ms = log.array("preparation_ms")
+    if not np.any(preparation_ms > 0):
+        return {"preparation_ms_median": None, "preparation_ms_p99": None,
+                "preparation_ms_max": None, "preparation_rollouts_mean": None,
+                "prepared_solves": 0}
+    return {
+        "preparation_ms_median": float(np.median(preparation_ms)),
+        "preparation_ms_p99": float(np.percentile(preparation_ms, 99)),
+        "preparation_ms_max": float(np.max(preparation_ms)),
+        "preparation_rollouts_mean": float(np.mean(log.array("preparation_rollouts"))),
+        "prepared_solves": int(np.sum(log.array("prepared"))),
     }
 
 

@@ -88,6 +88,8 @@ class SolveRecord:
     prepared: bool = False
     """This solve's feedback phase used a linearisation prepared before its measurement (the
     real-time iteration): no rollout before the command."""
+    preparation_rollouts: int = 0
+    """Prediction-model rollouts of the preparation phase after this solve (0 without one)."""
 
     def to_vector(self) -> np.ndarray:
         return np.array([float(status_code(value)) if f.name == "status" else float(value)

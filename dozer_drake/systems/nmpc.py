@@ -10,7 +10,7 @@ from pydrake.systems.framework import LeafSystem
 
 from dozer_drake.control.backends import make_backend
 from dozer_drake.control.ocp import (Ocp, OcpData, ShootingProblem, delayed_reference,
-                                     shifted_plan, solve_ocp)
+                                     predicted_reference, shifted_plan, solve_ocp)
 from dozer_drake.control.records import SolveRecord, no_solve_yet
 from dozer_drake.control.rti_backend import PreparedIteration
 from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
@@ -107,6 +107,9 @@ class NmpcController(LeafSystem):
         if self._prepares:
             self._prepared_index = self.DeclareDiscreteState(PreparedIteration.none_vector(
                 settings.prediction_horizon, settings.control_horizon))
+            # The last solve's reference, for the preview's drift (NaN: none yet).
+            self._last_reference_index = self.DeclareDiscreteState(
+                np.full(settings.prediction_horizon, math.nan))
         self._release_period_s = 1e-3 * settings.command_release_period_ms
         if settings.command_timing != "start":
             self._pending_index = self.DeclareDiscreteState(np.array([0.0, math.inf, 0.0]))
@@ -165,19 +168,21 @@ class NmpcController(LeafSystem):
                              prepared=prepared is not None)
         return result.plan, record
 
-    def prepare(self, x0, reference, tau_ext, pitch, plan,
-                deadline: float = math.inf) -> PreparedIteration | None:
+    def prepare(self, x0, reference, tau_ext, pitch, plan, deadline: float = math.inf,
+                previous_reference=None) -> tuple[PreparedIteration | None, int]:
         """The real-time iteration's preparation phase for the solve one sample after the one
-        that started from model state x0 with this reference and returned `plan`: the
-        linearisation at the predicted state f_d(x0, u_0), from the shifted plan (None if it
-        could not be made by the deadline, a time.perf_counter instant)."""
+        that started from model state x0 with this reference (the previous solve's:
+        previous_reference) and returned `plan`: the linearisation at the predicted state
+        f_d(x0, u_0) and the predicted reference (`predicted_reference`), from the shifted
+        plan, and the rollouts it took. None if it could not be made by the deadline (a
+        time.perf_counter instant) or from a non-finite state."""
         if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(reference))):
-            return None
+            return None, 0
         ts = self.settings.sample_time_s
         predicted = self.model.advance(x0, float(plan[0]), ts, tau_ext, pitch)
-        problem = self.problem_at(predicted, delayed_reference(reference, 1.0), tau_ext, pitch,
-                                  deadline, state_sensitivity=True)
-        return self.backend.prepare(problem, shifted_plan(plan))
+        problem = self.problem_at(predicted, predicted_reference(reference, previous_reference),
+                                  tau_ext, pitch, deadline, state_sensitivity=True)
+        return self.backend.prepare(problem, shifted_plan(plan)), problem.rollouts
 
     @staticmethod
     def _optional(port, context) -> float:
@@ -225,8 +230,12 @@ class NmpcController(LeafSystem):
                                                held_command)
             # By the next sample less the feedback's own deadline.
             window = self.settings.sample_time_s - self.settings.deadline_s
-            next_prepared = self.prepare(x0, reference, tau_ext, pitch, plan,
-                                         begin + window if math.isfinite(window) else math.inf)
+            next_prepared, record.preparation_rollouts = self.prepare(
+                x0, reference, tau_ext, pitch, plan,
+                begin + window if math.isfinite(window) else math.inf,
+                context.get_discrete_state(self._last_reference_index).CopyToVector())
+            discrete_state.get_mutable_vector(self._last_reference_index).SetFromVector(
+                reference)
             discrete_state.get_mutable_vector(self._prepared_index).SetFromVector(
                 PreparedIteration.none_vector(self.ocp.prediction_horizon,
                                               self.ocp.control_horizon)
