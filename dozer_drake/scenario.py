@@ -321,7 +321,8 @@ class Nmpc:
     (the Gauss-Newton iterations on the predicted next state, linearised in it too), and a
     feedback phase on the measurement that corrects that linearisation to first order and
     solves one QP, with no rollout (control.rti_backend). False: every iteration at the
-    measured state, all of it before the command."""
+    measured state, all of it before the command. Solver "acados-rti": acados's own
+    preparation and feedback phases (control.acados_backend)."""
     rti_line_search: bool = True
     """solver "rti": accept a QP step only if the true cost falls (and the true joint range
     holds), halving it up to 3 times (one rollout each; none: the plan stays). False: the

@@ -8,6 +8,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+from nmpc_states import holding_state_pa, to_model
+
 pytest.importorskip("casadi")
 
 from dozer_drake.control import backends  # noqa: E402
@@ -114,11 +116,45 @@ def test_acados_reaches_snopts_plan(snopt_solution, solver):
     result = peer.backend.solve_program(problem, start, True)
     assert result.success, result
     assert result.iterations == (1 if solver == "acados-rti" else result.iterations) >= 1
-    np.testing.assert_allclose(result.plan, plan_snopt, atol=3e-4)
+    # acados's SQP stops at its stationarity tolerance, where the plan may still move by a few
+    # 1e-4 (its stopping point moved by 3e-4 when its initial guess's states came from the
+    # compiled rollout instead of CasADi's, the same model rounded differently); the cost,
+    # flat there, is the tighter check.
+    np.testing.assert_allclose(result.plan, plan_snopt, atol=5e-4)
     assert problem.cost(result.plan) == pytest.approx(record_snopt.cost, rel=1e-4)
     if solver == "acados-rti":  # and a step from elsewhere moves: it is not a no-op
         moved = peer.backend.solve_program(problem, np.zeros(NC), True)
         assert np.max(np.abs(moved.plan)) > 0.1
+
+
+def test_acados_rti_feedback_phase_answers_the_measurement():
+    """acados's RTI split (acados-rti with Nmpc.rti_preparation): the preparation on the
+    predicted state, then the feedback on a measured state that differs from it. In multiple
+    shooting x0 is only a bound, so the feedback's plan is one RTI step at the measured x0
+    linearised along the predicted trajectory: it must carry nearly all of the change from the
+    RTI at the predicted state to the whole RTI at the measured one. A feedback whose token is
+    not the one acados holds solves both phases itself."""
+    pytest.importorskip("acados")
+    settings = dataclasses.replace(SETTINGS, solver="acados-rti", joint_range_constraint="always")
+    peer = NmpcController(P, settings, JOINT_RANGE)
+    assert peer.backend.prepares
+    x_hat, reference = to_model(holding_state_pa(0.05)), np.linspace(0.0505, 0.053, NP)
+    measured = x_hat + np.array([2e-4, 2e-3, 0.1, -0.05, 2e-3, 0.0])
+    start = np.full(NC, -0.1)
+    whole = peer.backend.solve_program(peer.problem_at(measured, reference), start, True)
+    at_prediction = peer.backend.solve_program(peer.problem_at(x_hat, reference), start, True)
+    token = peer.backend.prepare(peer.problem_at(x_hat, reference), start)
+    feedback = peer.backend.solve_program(peer.problem_at(measured, reference, prepared=token),
+                                          start, True)
+    assert whole.success and feedback.success and at_prediction.success
+    assert np.all(np.abs(whole.plan) < 0.9)  # no input at the box: a step that can move
+    response = np.max(np.abs(whole.plan - at_prediction.plan))
+    assert response > 1e-2
+    assert np.max(np.abs(feedback.plan - whole.plan)) < 0.05 * response
+    # The same token again: acados's memory no longer holds that preparation.
+    again = peer.backend.solve_program(peer.problem_at(measured, reference, prepared=token),
+                                       start, True)
+    np.testing.assert_allclose(again.plan, whole.plan, rtol=0, atol=1e-9)
 
 
 def _hide(monkeypatch, module: str):

@@ -389,6 +389,10 @@ def test_compiled_and_numpy_rollouts_agree(name, x0, inputs):
         model = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, backend)
         results.append(model.rollout_with_sensitivity(x0, inputs, NP, 3.0e4, -0.04))
     (values_np, sens_np), (values_nb, sens_nb) = results
+    # The compiled value-only rollout (no sensitivities) gives the same states.
+    compiled = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, "numba")
+    np.testing.assert_allclose(compiled.rollout(x0, inputs, NP, 3.0e4, -0.04), values_nb,
+                               rtol=1e-12, atol=1e-12)
     value_scale = np.max(np.abs(values_np), axis=0)
     sens_scale = np.max(np.abs(sens_np), axis=(0, 2))
     assert np.all(np.max(np.abs(values_nb - values_np), axis=0) <= 1e-9 * value_scale)

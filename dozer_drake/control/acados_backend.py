@@ -96,8 +96,6 @@ class AcadosBackend:
         self._horizon, self._control_horizon = np_, nc
         f_d = step_function(model.constants, model.sample_time_s / model.substeps,
                             model.substeps)
-        # The start's states: f_d accumulated over the horizon (inputs held beyond Nc).
-        self._rollout = f_d.mapaccum(np_)
         key = self._cache_key(f_d)
         folder = cache_folder("acados", f"{settings.solver}-{key}")
         name = f"dozer_{settings.solver.replace('-', '_')}_{key}"
@@ -150,6 +148,11 @@ class AcadosBackend:
                 problem, json_file=str(json_file), build=not built, generate=not built,
                 verbose=False)
         self._set_stage_data()
+        self._phases = settings.solver == "acados-rti"
+        self.prepares = self._phases
+        """acados-rti splits its RTI into acados's preparation and feedback phases (with
+        Nmpc.rti_preparation; see `prepare`)."""
+        self._prepared = None
         self.build_time_s = time.perf_counter() - start
         self.reused_build = built
 
@@ -177,21 +180,22 @@ class AcadosBackend:
     def solver_options(self) -> dict:
         return {"acados": dict(self._options)}
 
-    def solve_program(self, problem: ShootingProblem, start, constrained: bool) -> ProgramResult:
-        """acados's OCP (the joint range always in it) from `start` held to Np and the states
-        of its rollout; the plan is u_0..u_{Nc-1}."""
-        solver, data = self._solver, problem.data
+    def _load(self, data, start) -> np.ndarray:
+        """The solver's data and initial guess for one solve: x0 as the first stage's bounds,
+        `start` held to Np with the states of its rollout, the parameters and references.
+        Returns the Np inputs."""
+        solver = self._solver
         np_, nc = self._horizon, self._control_horizon
-        start = np.clip(np.asarray(start, dtype=float), *INPUT_BOUNDS)
         inputs = start[np.minimum(np.arange(np_), nc - 1)]
         x0 = np.asarray(data.x0, dtype=float)
-        states = np.asarray(self._rollout(x0, inputs, data.tau_ext, data.pitch)).T
+        # The start's states, the initial guess: the prediction model's own rollout (the
+        # compiled one with model_backend "numba": 26 us, against 200 us for CasADi's
+        # f_d.mapaccum called from Python; the same f_d).
+        states = self._model.rollout(x0, start, np_, data.tau_ext, data.pitch)
         parameters = np.array([data.tau_ext, data.pitch], dtype=float)
         reference = np.asarray(data.reference, dtype=float)
-        augmented0 = np.append(x0, inputs[0])
-        solver.constraints_set(0, "lbx", augmented0)
-        solver.constraints_set(0, "ubx", augmented0)
-        solver.set(0, "x", augmented0)
+        self._set_initial_state(x0, inputs[0])
+        solver.set(0, "x", np.append(x0, inputs[0]))
         for k in range(np_):
             solver.set(k, "u", inputs[k:k + 1])
             solver.set(k, "p", parameters)
@@ -200,10 +204,65 @@ class AcadosBackend:
                 solver.set(k, "yref", np.array([reference[k - 1], 0.0]))
         solver.set(np_, "p", parameters)
         solver.set(np_, "yref", reference[-1:])
-        code = solver.solve()
-        plan = np.array([solver.get(k, "u")[0] for k in range(nc)])
+        return inputs
+
+    def _set_initial_state(self, x0, u_prev):
+        augmented0 = np.append(x0, u_prev)
+        self._solver.constraints_set(0, "lbx", augmented0)
+        self._solver.constraints_set(0, "ubx", augmented0)
+
+    def _result(self, code) -> ProgramResult:
+        solver = self._solver
+        plan = np.array([solver.get(k, "u")[0] for k in range(self._control_horizon)])
         finite = bool(np.all(np.isfinite(plan)))
         success = code == 0 and finite
         return ProgramResult(plan, success, ACADOS_STATUS.get(code, f"acados status {code}"),
                              float(solver.get_cost()) if success else np.nan,
                              finite and code == 2, int(np.ravel(solver.get_stats("sqp_iter"))[0]))
+
+    def solve_program(self, problem: ShootingProblem, start, constrained: bool) -> ProgramResult:
+        """acados's OCP (the joint range always in it) from `start` held to Np and the states
+        of its rollout; the plan is u_0..u_{Nc-1}. With a matching preparation (acados-rti):
+        only the feedback phase, from the measured state."""
+        start = np.clip(np.asarray(start, dtype=float), *INPUT_BOUNDS)
+        prepared = problem.prepared
+        if (prepared is not None and self._prepared is not None
+                and np.array_equal(prepared, self._prepared)):
+            self._prepared = None  # the solver's memory holds this preparation once
+            # u_prev of the first stage: the input the preparation assumed (its plan's first).
+            self._set_initial_state(np.asarray(problem.data.x0, dtype=float),
+                                    prepared[1 + 6])
+            self._solver.options_set("rti_phase", 2)
+            return self._result(self._solver.solve())
+        self._load(problem.data, start)
+        if self._phases:
+            self._solver.options_set("rti_phase", 0)
+        return self._result(self._solver.solve())
+
+    # The real-time iteration's preparation, acados's way (acados-rti only): its preparation
+    # phase (rti_phase 1: the linearisation of every stage, the QP's condensing) on the
+    # predicted problem, its feedback phase (rti_phase 2) on the measured x0. The references
+    # reach only the preparation: acados 0.2's feedback phase takes new bounds (x0) but keeps
+    # the cost's residuals of its preparation (checked: yref set between the phases changes
+    # nothing), so its RTI sees the newly previewed reference one sample late. acados keeps
+    # the preparation in its own memory; the controller's Context keeps only a token of it
+    # (the predicted x0 and the start), and a feedback whose token is not the one acados
+    # holds (another simulation on the same controller) solves both phases instead.
+
+    def prepared_vector(self, prepared) -> np.ndarray:
+        nc = self._control_horizon
+        return np.zeros(1 + 6 + nc) if prepared is None else np.asarray(prepared, dtype=float)
+
+    def prepared_from_vector(self, vector):
+        vector = np.asarray(vector, dtype=float)
+        return None if vector[0] != 1.0 else vector
+
+    def prepare(self, problem: ShootingProblem, start):
+        """acados's preparation phase on the predicted problem from `start`: the token of it."""
+        start = np.clip(np.asarray(start, dtype=float), *INPUT_BOUNDS)
+        self._load(problem.data, start)
+        self._solver.options_set("rti_phase", 1)
+        self._solver.solve()
+        self._prepared = np.concatenate([[1.0], np.asarray(problem.data.x0, dtype=float),
+                                         start])
+        return self._prepared

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+import statistics
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -189,7 +190,9 @@ class ShootingProblem:
         median, not the longest or the mean: one preemption of the process would otherwise
         stop the rest of the solve long before the deadline."""
         if len(self._steps_s) >= 3:
-            return 2.0 * float(np.median(self._steps_s))
+            # statistics.median: a few us on these short lists, where np.median's overhead
+            # (~10 us) before every rollout was a visible part of a 2 ms solve.
+            return 2.0 * statistics.median(self._steps_s)
         return 2.0 * self.model_seconds / max(self.rollouts, 1)
 
     def remaining_s(self) -> float:
@@ -203,7 +206,8 @@ class ShootingProblem:
             start = time.perf_counter()
             if self._last_start is not None:
                 self._steps_s.append(start - self._last_start)
-            if self.remaining_s() < self._next_step_estimate_s():
+            remaining = self.remaining_s()
+            if remaining < math.inf and remaining < self._next_step_estimate_s():
                 self.deadline_reached = True
                 raise DeadlineReached(f"{self.rollouts} rollouts done")
             self._last_start = start

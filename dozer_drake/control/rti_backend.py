@@ -159,6 +159,17 @@ class RtiBackend:
                                                np.ones(np_), self._step)
         self._prog = prog
 
+    def prepared_vector(self, prepared: PreparedIteration | None) -> np.ndarray:
+        """What the controller's Context keeps of a preparation (None: the vector of none)."""
+        ocp = self._ocp
+        if prepared is None:
+            return PreparedIteration.none_vector(ocp.prediction_horizon, ocp.control_horizon)
+        return prepared.to_vector()
+
+    def prepared_from_vector(self, vector) -> PreparedIteration | None:
+        return PreparedIteration.from_vector(vector, self._ocp.prediction_horizon,
+                                             self._ocp.control_horizon)
+
     def solver_options(self) -> dict:
         return {"qp_solver": self._settings.qp_solver,
                 "rti_iterations": self._settings.rti_iterations,

@@ -154,6 +154,7 @@ compiled_tracking_cost = _njit()(tracking_cost.tracking_cost_and_gradient)
 _lumped_jacobian = _NAMESPACE["lumped_jacobian"]
 _axpy = _NAMESPACE["_axpy"]
 _rk4_combine = _NAMESPACE["rk4_combine"]
+_rk4_sample = _NAMESPACE["rk4_sample"]
 
 
 STATE_COLUMNS = 6
@@ -242,6 +243,17 @@ def _rollout_forward(constants, x0, inputs, horizon, step, substeps, tau_ext, pi
                 sens_out[k, i, j] = sens[i, j]
 
 
+@_njit()
+def _rollout_values(constants, x0, inputs, horizon, step, substeps, tau_ext, pitch, states):
+    """The states of `_rollout_forward` without sensitivities (`prediction.rk4_sample`)."""
+    nc = inputs.shape[0]
+    x = (x0[0], x0[1], x0[2], x0[3], x0[4], x0[5])
+    for k in range(horizon):
+        x = _rk4_sample(constants, x, inputs[min(k, nc - 1)], tau_ext, pitch, step, substeps)
+        for i in range(6):
+            states[k, i] = x[i]
+
+
 class CompiledRollout:
     """Compiled `PredictionModel.rollout_with_sensitivity` for one parameter set and smoothing
     (`dozer_drake.model.backends.make_prediction_model` hands it to the model)."""
@@ -262,6 +274,10 @@ class CompiledRollout:
         # every call.
         signature = tuple(numba.typeof(argument) for argument in arguments)
         self._kernel = _rollout_forward.overloads[signature].entry_point
+        values_arguments = arguments[:8] + (arguments[8],)
+        _rollout_values(*values_arguments)
+        self._values_kernel = _rollout_values.overloads[tuple(
+            numba.typeof(argument) for argument in values_arguments)].entry_point
 
     def _arguments(self, x0, inputs, horizon, step, substeps, tau_ext, pitch, first):
         inputs = np.ascontiguousarray(inputs, dtype=float).ravel()
@@ -279,6 +295,12 @@ class CompiledRollout:
         arguments = self._arguments(x0, inputs, horizon, step, substeps, tau_ext, pitch, first)
         self._kernel(*arguments)
         return arguments[8].copy(), arguments[9].copy()
+
+    def rollout(self, x0, inputs, horizon, step, substeps, tau_ext, pitch):
+        """States (horizon x 6) only."""
+        arguments = self._arguments(x0, inputs, horizon, step, substeps, tau_ext, pitch, 0)
+        self._values_kernel(*arguments[:9])
+        return arguments[8].copy()
 
     def rollout_with_sensitivity(self, x0, inputs, horizon, step, substeps, tau_ext, pitch):
         """States (horizon x 6) and d x_k / d u_j (horizon x 6 x Nc)."""

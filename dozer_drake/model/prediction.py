@@ -292,18 +292,22 @@ class PredictionModel:
         substeps = max(1, math.ceil(duration_s / self._step - 1e-9))
         step = duration_s / substeps
         if self._compiled is not None:
-            states, _ = self._compiled.rollout_with_sensitivity(
-                x0, np.array([float(u)]), 1, step, substeps, float(tau_ext), float(pitch))
-            return states[0]
+            return self._compiled.rollout(x0, np.array([float(u)]), 1, step, substeps,
+                                          float(tau_ext), float(pitch))[0]
         state = rk4_sample(self.constants, tuple(x0), float(u), tau_ext, pitch, step, substeps)
         return np.array(state, dtype=float)
 
     def rollout(self, x0, inputs, horizon: int, tau_ext=0.0, pitch=0.0):
         """States x_1 .. x_horizon (horizon x 6) from x0 under inputs u_0 .. u_{Nc-1}, the last
         held to the end of the horizon (paper Sec. III). Leading batch dimensions of x0 and
-        inputs (..., Nc) broadcast."""
+        inputs (..., Nc) broadcast (numpy backend; the compiled one takes a single real x0 and
+        input vector, and runs the same functions compiled)."""
         inputs = np.asarray(inputs)
         x = np.asarray(x0)
+        if self._compiled is not None and x.ndim == 1 and inputs.ndim == 1 and not (
+                np.iscomplexobj(x) or np.iscomplexobj(inputs)):
+            return self._compiled.rollout(x, inputs, horizon, self._step, self.substeps,
+                                          float(tau_ext), float(pitch))
         states = []
         for k in range(horizon):
             x = self.step(x, inputs[..., min(k, inputs.shape[-1] - 1)], tau_ext, pitch)

@@ -12,7 +12,6 @@ from dozer_drake.control.backends import make_backend
 from dozer_drake.control.ocp import (Ocp, OcpData, ShootingProblem, delayed_reference,
                                      predicted_reference, shifted_plan, solve_ocp)
 from dozer_drake.control.records import SolveRecord, no_solve_yet
-from dozer_drake.control.rti_backend import PreparedIteration
 from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
 from dozer_drake.model.backends import make_prediction_model
 from dozer_drake.model.prediction import ModelSmoothing, model_state
@@ -69,7 +68,7 @@ class NmpcController(LeafSystem):
     Discrete state: the applied command (1), the current plan (Nc), the latest record;
     with a delayed command: [pending command, release instant (s; inf once released), applied
     delay of the last solve (s)]; with the RTI's preparation, the prepared linearisation
-    (`PreparedIteration.to_vector`).
+    (the backend's `prepared_vector`).
     """
 
     def __init__(self, model_params, settings, joint_range):
@@ -105,8 +104,7 @@ class NmpcController(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(settings.sample_time_s, 0.0, self._update)
         self._prepares = settings.rti_preparation and getattr(self.backend, "prepares", False)
         if self._prepares:
-            self._prepared_index = self.DeclareDiscreteState(PreparedIteration.none_vector(
-                settings.prediction_horizon, settings.control_horizon))
+            self._prepared_index = self.DeclareDiscreteState(self.backend.prepared_vector(None))
             # The last solve's reference, for the preview's drift (NaN: none yet).
             self._last_reference_index = self.DeclareDiscreteState(
                 np.full(settings.prediction_horizon, math.nan))
@@ -123,7 +121,7 @@ class NmpcController(LeafSystem):
         return self.backend.solver_options()
 
     def problem_at(self, x0, reference, tau_ext: float = 0.0, pitch: float = 0.0,
-                   deadline: float = math.inf, prepared: PreparedIteration | None = None,
+                   deadline: float = math.inf, prepared=None,
                    state_sensitivity: bool = False):
         """The OCP for a model state x0 (pressures in MPa, see prediction.model_state) and a
         reference, as this controller evaluates it (deadline: a time.perf_counter instant)."""
@@ -145,7 +143,7 @@ class NmpcController(LeafSystem):
 
     def solve(self, t: float, state, reference, tau_ext, previous_plan, pitch=0.0,
               delay_s: float = 0.0, held_command: float = 0.0,
-              prepared: PreparedIteration | np.ndarray | None = None):
+              prepared=None):
         """One NMPC step from a measured state (pressures in Pa): returns (plan, record).
         delay_s: the expected delay before the plan's first input acts, over which the model
         predicts with held_command (0: from the measured state, as command_timing "start").
@@ -153,8 +151,7 @@ class NmpcController(LeafSystem):
         vector that holds it (decoded here, inside the solve's time)."""
         start = time.perf_counter()
         if isinstance(prepared, np.ndarray):
-            prepared = PreparedIteration.from_vector(prepared, self.ocp.prediction_horizon,
-                                                     self.ocp.control_horizon)
+            prepared = self.backend.prepared_from_vector(prepared)
         x0, reference = self.initial_state(state, reference, tau_ext, pitch, delay_s,
                                            held_command)
         problem = self.problem_at(x0, reference, tau_ext, pitch,
@@ -169,7 +166,7 @@ class NmpcController(LeafSystem):
         return result.plan, record
 
     def prepare(self, x0, reference, tau_ext, pitch, plan, deadline: float = math.inf,
-                previous_reference=None) -> tuple[PreparedIteration | None, int]:
+                previous_reference=None) -> tuple[object | None, int]:
         """The real-time iteration's preparation phase for the solve one sample after the one
         that started from model state x0 with this reference (the previous solve's:
         previous_reference) and returned `plan`: the linearisation at the predicted state
@@ -237,9 +234,7 @@ class NmpcController(LeafSystem):
             discrete_state.get_mutable_vector(self._last_reference_index).SetFromVector(
                 reference)
             discrete_state.get_mutable_vector(self._prepared_index).SetFromVector(
-                PreparedIteration.none_vector(self.ocp.prediction_horizon,
-                                              self.ocp.control_horizon)
-                if next_prepared is None else next_prepared.to_vector())
+                self.backend.prepared_vector(next_prepared))
             record.preparation_ms = 1e3 * (time.perf_counter() - preparation_start)
         discrete_state.get_mutable_vector(self._record_index).SetFromVector(record.to_vector())
 
