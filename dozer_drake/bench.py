@@ -100,9 +100,10 @@ CONFIGS = {**OURS, **PEERS}
 EXTRAS = {"casadi": "casadi", "acados": "acados"}
 """The optional package each peer family needs, by the configuration's prefix (its extra has
 the same name)."""
-ACADOS_PAIRS = (("drake-rti", "acados-rti"), ("drake-snopt", "acados-sqp"))
+ACADOS_PAIRS = (("drake-rti", "acados-rti"), ("drake-snopt", "acados-sqp"),
+                ("drake-sqp-gn", "acados-sqp"))
 """Ours against acados, like against like: real-time iteration against RTI, full solves
-against full SQP."""
+and Gauss-Newton SQP against full SQP."""
 
 DEFAULT_SCENARIOS = ("stationary", "trench")
 DEFAULT_CONFIGS = ("drake-snopt", "drake-ipopt", "drake-rti", "drake-sqp-gn", *PEERS)
@@ -421,7 +422,8 @@ def _ratio_line(label: str, peer: dict, ours: dict) -> str:
 def ratio_lines(rows: list[dict], baseline: str = BASELINE) -> list[str]:
     """Per scenario, from this run: every peer's median and p99 solve time over the
     baseline's (stored in the peer's row), and the lines that count: against the fastest peer
-    and the fastest CasADi configuration that track as well as the baseline, and against
+    and the fastest CasADi configuration that track as well as the baseline (over the
+    baseline, and over the fastest of our configurations that tracks as well), and against
     acados like for like (ACADOS_PAIRS)."""
     mark_tracking(rows, baseline)
     lines = []
@@ -443,6 +445,12 @@ def ratio_lines(rows: list[dict], baseline: str = BASELINE) -> list[str]:
         if casadi is not None and casadi is not fastest:
             lines.append(_ratio_line(f"{name}: fastest CasADi that tracks as well", casadi,
                                      ours))
+        ours_fastest = _fastest(scenario_rows, OURS)
+        if ours_fastest is not None and ours_fastest is not ours:
+            for peer, label in ((fastest, "fastest peer"), (casadi, "fastest CasADi")):
+                if peer is not None and not (label == "fastest CasADi" and peer is fastest):
+                    lines.append(_ratio_line(f"{name}: {label} against the fastest of ours, "
+                                             "both tracking as well", peer, ours_fastest))
         untracked = [r["config"] for r in scenario_rows
                      if r["config"] in PEERS and r["tracks_as_well"] is False]
         if untracked:
