@@ -102,6 +102,20 @@ def test_ratios_count_against_the_fastest_peer_that_tracks_as_well():
     assert rows[2]["solve_ms_p99_ratio"] == pytest.approx(4.0)
 
 
+def test_ratios_also_count_against_the_fastest_of_ours_that_tracks_as_well():
+    """drake-sqp-gn, faster than drake-snopt and tracking as well, is what the peers are
+    compared with too; drake-rti, faster still but tracking worse, is not."""
+    rows = [_row("drake-snopt", 2.0, 10.0, 1.0e-3), _row("drake-sqp-gn", 1.0, 2.0, 1.1e-3),
+            _row("drake-rti", 0.25, 0.5, 2.0e-3), _row("casadi-sqp-gn-jit", 6.0, 40.0, 1.1e-3),
+            _row("acados-sqp", 3.0, 20.0, 1.2e-3)]
+    lines = bench.ratio_lines(rows)
+    assert ("s: fastest peer against the fastest of ours, both tracking as well: acados-sqp / "
+            "drake-sqp-gn = 3.0 (median), 10.0 (p99)") in lines
+    assert ("s: fastest CasADi against the fastest of ours, both tracking as well: "
+            "casadi-sqp-gn-jit / drake-sqp-gn = 6.0 (median), 20.0 (p99)") in lines
+    assert "s: like for like: acados-sqp / drake-sqp-gn = 3.0 (median), 10.0 (p99)" in lines
+
+
 def test_scaling_fields_keep_the_weight_spread():
     base = bench.configured_scenario("trench", "drake-snopt").nmpc
     for horizon in (10, 20, 40):
