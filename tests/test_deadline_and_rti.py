@@ -450,3 +450,27 @@ def test_the_diagram_runs_each_preparation_after_its_command_and_keeps_it_in_the
         prepared, _ = controller.prepare(to_model(state), reference, 0.0, 0.0, plan,
                                          previous_reference=previous_reference)
         previous_reference = reference
+
+
+def test_the_garbage_collector_is_kept_out_of_the_update(monkeypatch):
+    """A full collection (29 ms measured) inside a solve would miss the deadline: the update
+    runs with the collector off and leaves it as it found it."""
+    import gc
+
+    seen = []
+    original = NmpcController.solve
+
+    def solve(self, *args, **kwargs):
+        seen.append(gc.isenabled())
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(NmpcController, "solve", solve)
+    assert gc.isenabled()
+    solves, _, _ = _timing_diagram(RTI, TS)
+    assert seen and not any(seen) and gc.isenabled()
+    gc.disable()
+    try:  # a caller's disabled collector stays disabled
+        _timing_diagram(RTI, TS)
+        assert not gc.isenabled()
+    finally:
+        gc.enable()

@@ -20,7 +20,13 @@ import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
-from dozer_drake.control.ocp import INPUT_BOUNDS, Ocp, ProgramResult, ShootingProblem
+from dozer_drake.control.ocp import (DEADLINE_RESERVE_S, INPUT_BOUNDS, Ocp, ProgramResult,
+                                     ShootingProblem)
+
+IPOPT_DEADLINE_RESERVE_S = 1.0e-3
+"""IPOPT's wind-down from a raised `DeadlineReached` to solve_ocp's return measured 0.35-0.5 ms
+on the trench (SNOPT's fits DEADLINE_RESERVE_S), and its steps between rollouts vary more
+than twice their median: with 0.3 ms its stopped solves returned up to 0.8 ms late."""
 
 
 def make_solver(settings, iteration_limit: int | None = None):
@@ -92,6 +98,9 @@ class DrakeNlpBackend:
     def __init__(self, ocp: Ocp, settings):
         self._ocp = ocp
         self._settings = settings
+        self.deadline_reserve_s = (IPOPT_DEADLINE_RESERVE_S if settings.solver == "ipopt"
+                                   else DEADLINE_RESERVE_S)
+        """What the problems this backend solves keep free before their deadline."""
         self._solver, options = make_solver(settings)
         self._options = {settings.max_iterations: options}  # by iteration limit
         self._active: _Preconditioned | None = None

@@ -35,8 +35,8 @@ INPUT_BOUNDS = (-1.0, 1.0)
 
 DEADLINE_RESERVE_S = 0.3e-3
 """Kept free before the deadline for winding a stopped solve down: the solver's return from
-the raised `DeadlineReached` (SNOPT through Drake's wrapper, IPOPT), the result's checks and
-the record (a few hundred us in Python)."""
+the raised `DeadlineReached` (SNOPT through Drake's wrapper), the result's checks and the
+record (a few hundred us in Python). A backend may keep more (`deadline_reserve_s`)."""
 
 
 class DeadlineReached(Exception):
@@ -154,7 +154,7 @@ class ShootingProblem:
     `model_seconds` are the effort of this problem's solve.
 
     The deadline (a `time.perf_counter()` instant; inf: none) bounds the solve from inside:
-    a rollout that would end later than DEADLINE_RESERVE_S before it (judged by twice the
+    a rollout that would end later than `reserve_s` before it (judged by twice the
     median time from one rollout's start to the next's, the solver's own work included)
     raises `DeadlineReached` instead, whichever solver asked for it. Every cost
     evaluated at a plan inside the box and the joint range is a candidate for `best_feasible`,
@@ -162,8 +162,11 @@ class ShootingProblem:
     """
 
     def __init__(self, model, ocp: Ocp, data: OcpData, tracking_cost=tracking_cost_and_gradient,
-                 deadline: float = math.inf, prepared=None, state_sensitivity: bool = False):
+                 deadline: float = math.inf, prepared=None, state_sensitivity: bool = False,
+                 reserve_s: float = DEADLINE_RESERVE_S):
         self.model, self.ocp, self.data = model, ocp, data
+        self.reserve_s = float(reserve_s)
+        """Kept free before the deadline for winding the solve down (DEADLINE_RESERVE_S)."""
         self.prepared = prepared
         """A linearisation prepared for this solve before its measurement arrived (the
         real-time iteration's preparation phase, control.rti_backend), or None."""
@@ -197,7 +200,7 @@ class ShootingProblem:
 
     def remaining_s(self) -> float:
         """Seconds left before the deadline, less the reserve for winding down."""
-        return self.deadline - DEADLINE_RESERVE_S - time.perf_counter()
+        return self.deadline - self.reserve_s - time.perf_counter()
 
     def trajectory(self, inputs):
         """Predicted theta_1..theta_Np and d theta_k / d u_j, cached on the last inputs."""

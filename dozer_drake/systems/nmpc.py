@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 
@@ -9,7 +10,8 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from dozer_drake.control.backends import make_backend
-from dozer_drake.control.ocp import (Ocp, OcpData, ShootingProblem, delayed_reference,
+from dozer_drake.control.ocp import (DEADLINE_RESERVE_S, Ocp, OcpData, ShootingProblem,
+                                     delayed_reference,
                                      predicted_reference, shifted_plan, solve_ocp)
 from dozer_drake.control.records import SolveRecord, no_solve_yet
 from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
@@ -128,7 +130,8 @@ class NmpcController(LeafSystem):
         return ShootingProblem(self.model, self.ocp, OcpData(np.asarray(x0, dtype=float),
                                                              np.asarray(reference, dtype=float),
                                                              float(tau_ext), float(pitch)),
-                               self._tracking_cost, deadline, prepared, state_sensitivity)
+                               self._tracking_cost, deadline, prepared, state_sensitivity,
+                               getattr(self.backend, "deadline_reserve_s", DEADLINE_RESERVE_S))
 
     def initial_state(self, state, reference, tau_ext, pitch, delay_s: float = 0.0,
                       held_command: float = 0.0):
@@ -186,6 +189,18 @@ class NmpcController(LeafSystem):
         return float(port.Eval(context)[0]) if port.HasValue(context) else 0.0
 
     def _update(self, context, discrete_state):
+        # Python's cyclic garbage collector is kept out of the solve and its preparation: a
+        # full collection of this process took 29 ms (measured), which would miss the
+        # deadline; it runs at the next allocation after the update instead.
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            self._solve_and_prepare(context, discrete_state)
+        finally:
+            if collecting:
+                gc.enable()
+
+    def _solve_and_prepare(self, context, discrete_state):
         begin = time.perf_counter()
         timing, t = self.settings.command_timing, context.get_time()
         command = context.get_discrete_state(self._command_index).GetAtIndex(0)
