@@ -474,3 +474,24 @@ def test_the_garbage_collector_is_kept_out_of_the_update(monkeypatch):
         assert not gc.isenabled()
     finally:
         gc.enable()
+
+
+def test_preparation_metrics_summarise_the_records():
+    from dozer_drake.analysis.metrics import preparation_metrics
+    from dozer_drake.control.records import SolveRecord
+
+    def record(k, preparation_ms, prepared):
+        return SolveRecord(k * TS, 0.3, True, "kSolutionFound", 0, 1.0, 0.1, False,
+                           preparation_ms=preparation_ms, prepared=prepared,
+                           preparation_rollouts=2 + k % 2).to_vector()
+
+    times = [0.5, 0.7, 0.6, 0.9, 0.4]
+    log = SolveLog(np.array([record(k, ms, k > 0) for k, ms in enumerate(times)]))
+    metrics = preparation_metrics(log)
+    assert metrics["preparation_ms_median"] == pytest.approx(0.6)
+    assert metrics["preparation_ms_max"] == pytest.approx(0.9)
+    assert metrics["preparation_ms_p99"] == pytest.approx(np.percentile(times, 99))
+    assert metrics["preparation_rollouts_mean"] == pytest.approx(2.4)
+    assert metrics["prepared_solves"] == 4
+    none = preparation_metrics(SolveLog(np.array([record(0, 0.0, False)])))
+    assert none["preparation_ms_median"] is None and none["prepared_solves"] == 0

@@ -267,4 +267,10 @@ def summary_lines(metrics: dict) -> list[str]:
             f"{m['deadline_ms'] or math.inf:g} ms: {m['deadline_misses']} missed, "
             f"{m['deadline_stops']} stopped there; delay applied median "
             f"{m['delay_ms_median']:.1f} ms")
+        if m.get("preparation_ms_median") is not None:
+            lines.append(
+                f"  RTI preparation (after each command): median "
+                f"{m['preparation_ms_median']:.2f} / p99 {m['preparation_ms_p99']:.2f} ms, "
+                f"{m['preparation_rollouts_mean']:.1f} rollouts; {m['prepared_solves']} solves "
+                "fed back from a prepared linearisation")
     return lines
