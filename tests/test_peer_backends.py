@@ -196,3 +196,13 @@ def test_solver_names_are_validated_from_the_backends():
         assert Nmpc(solver=name).solver == name
     with pytest.raises(ValueError, match="Nmpc.solver.*acados-rti"):
         Nmpc(solver="acados")
+
+
+def test_acados_statuses_survive_the_record():
+    """A record keeps a status as a code: acados's must not all read back as 'other'."""
+    from dozer_drake.control.acados_backend import ACADOS_STATUS
+    from dozer_drake.control.records import SolveRecord
+
+    for status in ACADOS_STATUS.values():
+        record = SolveRecord(0.0, 1.0, True, status, 1, 0.0, 0.0, False)
+        assert SolveRecord.from_vector(record.to_vector()).status == status

@@ -39,6 +39,9 @@ STATUS_NAMES = (
     OTHER_STATUS,
     # Added later, after OTHER_STATUS, so that the codes of older logs keep their meaning.
     DEADLINE, QP_FAILED,
+    # acados's return statuses (control.acados_backend.ACADOS_STATUS).
+    "ACADOS_SUCCESS", "ACADOS_NAN_DETECTED", "ACADOS_MAXITER", "ACADOS_MINSTEP",
+    "ACADOS_QP_FAILURE", "ACADOS_READY",
 )
 """Solver statuses by code: a record stores the index (an unknown status is OTHER_STATUS)."""
 
