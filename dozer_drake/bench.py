@@ -67,6 +67,7 @@ import cProfile
 import dataclasses
 import json
 import logging
+import math
 import os
 import platform
 import pstats
@@ -527,7 +528,8 @@ def scaling(scenario: str, configs: Sequence[str], horizons=(10, 20, 40),
             substeps=(6, 12, 24), stream=sys.stdout) -> list[dict]:
     """Solve time against the horizon (Np in `horizons`, Nc = Np / 2, the scenario's
     substeps) and against the RK4 substeps (the scenario's Np and Nc), one closed-loop run
-    per configuration and point: rows with the point, median, p99, max and the tracking."""
+    per configuration and point, without a deadline: rows with the point, median, p99, max and
+    the tracking."""
     base = configured_scenario(scenario, configs[0]).nmpc
     points = [("horizon", h, base.substeps) for h in horizons]
     points += [("substeps", base.prediction_horizon, n) for n in substeps]
@@ -536,6 +538,9 @@ def scaling(scenario: str, configs: Sequence[str], horizons=(10, 20, 40),
         fields = scaling_fields(horizon, steps, base)
         if study == "substeps":
             fields = {"substeps": steps}
+        # What a solve costs, not where the deadline cut it: at Np = 40 SNOPT's solves reach
+        # the default 20 ms deadline, and a capped median says nothing about the growth.
+        fields["deadline_ms"] = math.inf
         for config in configs:
             with _drake_warnings_once():
                 stats, _ = run_once(scenario, config, fields)
