@@ -550,7 +550,7 @@ def scaling(scenario: str, configs: Sequence[str], horizons=(10, 20, 40),
                    "control_horizon": fields.get("control_horizon", base.control_horizon),
                    "substeps": steps, **{key: stats[key] for key in (
                        "solve_ms_median", "solve_ms_p99", "solve_ms_max", "failures",
-                       "world_error_max_m", "setup_s")}}
+                       "world_error_max_m", "setup_s", "preparation_ms_median")}}
             rows.append(row)
             print(f"  {study}: {config} Np {row['prediction_horizon']} Nc "
                   f"{row['control_horizon']} substeps {steps}: median "
@@ -561,14 +561,14 @@ def scaling(scenario: str, configs: Sequence[str], horizons=(10, 20, 40),
 
 def format_scaling(rows: list[dict]) -> str:
     header = (f"{'study':<9} {'config':<18} {'Np':>3} {'Nc':>3} {'sub':>3} {'med ms':>8} "
-              f"{'p99 ms':>8} {'max ms':>8} {'fail':>4} {'err max mm':>10}")
+              f"{'p99 ms':>8} {'max ms':>8} {'prep ms':>7} {'fail':>4} {'err max mm':>10}")
     lines = [header, "-" * len(header)]
     for r in rows:
         lines.append(f"{r['study']:<9} {r['config']:<18} {r['prediction_horizon']:>3d} "
                      f"{r['control_horizon']:>3d} {r['substeps']:>3d} "
                      f"{r['solve_ms_median']:>8.2f} {r['solve_ms_p99']:>8.2f} "
-                     f"{r['solve_ms_max']:>8.2f} {r['failures']:>4d} "
-                     f"{_mm(r['world_error_max_m']):>10}")
+                     f"{r['solve_ms_max']:>8.2f} {_ms(r.get('preparation_ms_median')):>7} "
+                     f"{r['failures']:>4d} {_mm(r['world_error_max_m']):>10}")
     return "\n".join(lines)
 
 
@@ -592,6 +592,12 @@ def plot_scaling(rows: list[dict], filename) -> None:
             colour = f"C{index}"
             axis.loglog(x, median, "o-", color=colour, label=f"{config} median")
             axis.loglog(x, p99, "s--", color=colour, label=f"{config} p99")
+            preparation = sorted((r[key], r.get("preparation_ms_median")) for r in rows
+                                 if r["study"] == study and r["config"] == config
+                                 and r.get("preparation_ms_median") is not None)
+            if preparation:  # the real-time iterations' other phase, after the command
+                axis.loglog(*zip(*preparation, strict=True), "^:", color=colour,
+                            label=f"{config} preparation median")
         axis.set_xlabel(label)
         axis.set_xticks(x, [str(int(v)) for v in x])
         axis.xaxis.set_minor_formatter(NullFormatter())
