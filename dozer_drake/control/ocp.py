@@ -6,7 +6,9 @@
   reference and the prediction model's disturbance torque and body pitch.
 - `ShootingProblem`: the OCP for one `OcpData`, evaluated by single shooting on the prediction
   model (cost, gradient, Gauss-Newton Hessian, joint-range check). It is made anew for every
-  solve, so nothing one solve computes can leak into the next.
+  solve, so nothing one solve computes can leak into the next, but what the controller passes
+  on through its Context: the previous plan, and for the real-time iteration the linearisation
+  its preparation phase made (`prepared`).
 - `OcpBackend`: the small interface a solver implements (solve one program: with or without
   the joint-range constraint, from a given start), and `solve_ocp`, the one procedure around
   it that every backend shares (warm start, when-needed constraint, iteration-limited plans,
@@ -322,7 +324,18 @@ class ProgramResult:
 
 
 class OcpBackend(Protocol):
-    """A solver of the OCP: one program (box only, or box and joint range) from a start."""
+    """A solver of the OCP: one program (box only, or box and joint range) from a start.
+
+    Optional members, read with getattr by solve_ocp and the controller:
+      always_constrained: the joint range is in every program (no when-needed check);
+      deadline_reserve_s: what the problems keep free before their deadline to wind down
+        (else DEADLINE_RESERVE_S);
+      prepares, prepare(problem, start), prepared_vector(prepared),
+        prepared_from_vector(vector): a real-time iteration's preparation phase on a
+        predicted problem after each command, and how its result is kept in the controller's
+        Context (a fixed-size vector; None <-> the vector of none), for the next solve's
+        `problem.prepared`.
+    """
 
     counts_iterations: bool
     """True if the solver's iterations measure its effort (the peer's IPOPT); False if the
