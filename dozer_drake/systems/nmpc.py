@@ -11,8 +11,8 @@ from pydrake.systems.framework import LeafSystem
 
 from dozer_drake.control.backends import make_backend
 from dozer_drake.control.ocp import (DEADLINE_RESERVE_S, Ocp, OcpData, ShootingProblem,
-                                     delayed_reference,
-                                     predicted_reference, shifted_plan, solve_ocp)
+                                     delayed_reference, predicted_reference, shifted_plan,
+                                     solve_ocp)
 from dozer_drake.control.records import SolveRecord, no_solve_yet
 from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
 from dozer_drake.model.backends import make_prediction_model
