@@ -458,13 +458,13 @@ def test_the_garbage_collector_is_kept_out_of_the_update(monkeypatch):
     import gc
 
     seen = []
-    original = NmpcController.solve
+    original = NmpcController._solve  # what the update calls
 
     def solve(self, *args, **kwargs):
         seen.append(gc.isenabled())
         return original(self, *args, **kwargs)
 
-    monkeypatch.setattr(NmpcController, "solve", solve)
+    monkeypatch.setattr(NmpcController, "_solve", solve)
     assert gc.isenabled()
     solves, _, _ = _timing_diagram(RTI, TS)
     assert seen and not any(seen) and gc.isenabled()

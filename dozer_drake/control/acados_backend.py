@@ -148,8 +148,7 @@ class AcadosBackend:
                 problem, json_file=str(json_file), build=not built, generate=not built,
                 verbose=False)
         self._set_stage_data()
-        self._phases = settings.solver == "acados-rti"
-        self.prepares = self._phases
+        self.prepares = settings.solver == "acados-rti"
         """acados-rti splits its RTI into acados's preparation and feedback phases (with
         Nmpc.rti_preparation; see `prepare`)."""
         self._prepared = None
@@ -235,7 +234,7 @@ class AcadosBackend:
             self._solver.options_set("rti_phase", 2)
             return self._result(self._solver.solve())
         self._load(problem.data, start)
-        if self._phases:
+        if self.prepares:
             self._solver.options_set("rti_phase", 0)
         return self._result(self._solver.solve())
 

@@ -45,6 +45,11 @@ class DeadlineReached(Exception):
     """Raised by `ShootingProblem` in place of a rollout that would end past its deadline."""
 
 
+def all_finite(*values) -> bool:
+    """Whether every entry of every array (or number) is finite."""
+    return all(np.isfinite(value).all() for value in values)
+
+
 def inside_joint_range(theta, joint_range) -> bool:
     """Whether predicted joint angles are all finite and inside [lo, hi]."""
     lo, hi = joint_range
@@ -78,7 +83,7 @@ def predicted_reference(reference, previous_reference=None) -> np.ndarray:
     prediction's error from 2.0 to 0.24 mrad. Without a previous reference (None or NaN): the
     shift alone."""
     shifted = delayed_reference(reference, 1.0)
-    if previous_reference is None or not np.all(np.isfinite(previous_reference)):
+    if previous_reference is None or not all_finite(previous_reference):
         return shifted
     return shifted + (np.asarray(reference, dtype=float)
                       - delayed_reference(previous_reference, 1.0))
@@ -395,8 +400,7 @@ def solve_ocp(backend: OcpBackend, problem: ShootingProblem, previous_plan,
                   and problem.improves(np.clip(result.plan, *INPUT_BOUNDS), warm))
         return result, usable
 
-    if all(np.isfinite(value).all() for value in (data.x0, data.reference, data.tau_ext,
-                                                      data.pitch)):
+    if all_finite(data.x0, data.reference, data.tau_ext, data.pitch):
         try:
             constrained = (problem.ocp.joint_range_constraint == "always"
                            or getattr(backend, "always_constrained", False))

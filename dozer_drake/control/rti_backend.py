@@ -41,16 +41,12 @@ import numpy as np
 from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, SolverOptions
 
 from dozer_drake.control.ocp import (INPUT_BOUNDS, DeadlineReached, Ocp, ProgramResult,
-                                     ShootingProblem)
+                                     ShootingProblem, all_finite)
 from dozer_drake.control.records import QP_FAILED
 
 QP_TOLERANCE = 1e-7
 """OSQP's eps_abs/eps_rel and Clarabel's tolerances: OSQP's default 1e-3 is loose on the
 cost's scale (cost_scale 1e3): its error in du would be a visible wobble of the command."""
-
-
-def _all_finite(*arrays) -> bool:
-    return all(np.isfinite(a).all() for a in arrays)
 
 
 def make_qp_solver(settings):
@@ -185,7 +181,7 @@ class RtiBackend:
 
     def _solve_qp(self, plan, theta, sens, cost, gradient, hessian):
         """The Gauss-Newton QP of a linearisation theta + S du at `plan` (see qp_step)."""
-        if not _all_finite(theta, sens, gradient, hessian):
+        if not all_finite(theta, sens, gradient, hessian):
             # A diverged rollout (see prediction.py's limit of validity); Drake's coefficient
             # updates would abort the process on it.
             return None, QP_FAILED, math.nan
@@ -236,7 +232,7 @@ class RtiBackend:
             return None
         _, gradient = problem.cost_and_gradient_of(theta, sens, plan)
         hessian = problem.gauss_newton_hessian_of(sens)
-        if not _all_finite(theta, sens, state_sensitivity, hessian, gradient):
+        if not all_finite(theta, sens, state_sensitivity, hessian, gradient):
             return None
         return PreparedIteration(np.array(problem.data.x0, dtype=float), np.array(plan),
                                  theta.copy(), sens.copy(), state_sensitivity.copy(), hessian,

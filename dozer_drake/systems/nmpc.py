@@ -11,8 +11,8 @@ from pydrake.systems.framework import LeafSystem
 
 from dozer_drake.control.backends import make_backend
 from dozer_drake.control.ocp import (DEADLINE_RESERVE_S, Ocp, OcpData, ShootingProblem,
-                                     delayed_reference, predicted_reference, shifted_plan,
-                                     solve_ocp)
+                                     all_finite, delayed_reference, predicted_reference,
+                                     shifted_plan, solve_ocp)
 from dozer_drake.control.records import SolveRecord, no_solve_yet
 from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
 from dozer_drake.model.backends import make_prediction_model
@@ -139,7 +139,7 @@ class NmpcController(LeafSystem):
         in Pa), or with delay_s > 0 the state predicted delay_s later with held_command acting
         until then, against the reference shifted as far."""
         x0 = model_state(*state)
-        if delay_s > 0.0 and np.all(np.isfinite(x0)):
+        if delay_s > 0.0 and all_finite(x0):
             x0 = self.model.advance(x0, held_command, delay_s, tau_ext, pitch)
             reference = delayed_reference(reference, delay_s / self.settings.sample_time_s)
         return x0, reference
@@ -152,6 +152,14 @@ class NmpcController(LeafSystem):
         predicts with held_command (0: from the measured state, as command_timing "start").
         prepared: the real-time iteration's linearisation of this solve (`prepare`), or the
         vector that holds it (decoded here, inside the solve's time)."""
+        plan, record, _ = self._solve(t, state, reference, tau_ext, previous_plan, pitch,
+                                      delay_s, held_command, prepared)
+        return plan, record
+
+    def _solve(self, t, state, reference, tau_ext, previous_plan, pitch, delay_s,
+               held_command, prepared):
+        """`solve`, and the problem it solved (its data: the model state and reference the
+        preparation of the next solve predicts from)."""
         start = time.perf_counter()
         if isinstance(prepared, np.ndarray):
             prepared = self.backend.prepared_from_vector(prepared)
@@ -166,7 +174,7 @@ class NmpcController(LeafSystem):
                              result.fallback, result.inexact, result.model_ms,
                              result.joint_constrained, result.deadline_stop,
                              prepared=prepared is not None)
-        return result.plan, record
+        return result.plan, record, problem
 
     def prepare(self, x0, reference, tau_ext, pitch, plan, deadline: float = math.inf,
                 previous_reference=None) -> tuple[object | None, int]:
@@ -176,7 +184,7 @@ class NmpcController(LeafSystem):
         f_d(x0, u_0) and the predicted reference (`predicted_reference`), from the shifted
         plan, and the rollouts it took. None if it could not be made by the deadline (a
         time.perf_counter instant) or from a non-finite state."""
-        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(reference))):
+        if not all_finite(x0, reference):
             return None, 0
         ts = self.settings.sample_time_s
         predicted = self.model.advance(x0, float(plan[0]), ts, tau_ext, pitch)
@@ -218,10 +226,10 @@ class NmpcController(LeafSystem):
                           self._optional(self._pitch_in, context))
         prepared = (context.get_discrete_state(self._prepared_index).CopyToVector()
                     if self._prepares else None)
-        held_command = command
-        plan, record = self.solve(t, state, reference, tau_ext,
-                                  context.get_discrete_state(self._plan_index).CopyToVector(),
-                                  pitch, delay_s, held_command, prepared)
+        plan, record, problem = self._solve(
+            t, state, reference, tau_ext,
+            context.get_discrete_state(self._plan_index).CopyToVector(), pitch, delay_s,
+            command, prepared)
         if timing == "start":
             command = plan[0]
         else:
@@ -238,16 +246,14 @@ class NmpcController(LeafSystem):
         discrete_state.get_mutable_vector(self._plan_index).SetFromVector(plan)
         if self._prepares:  # the command is out: prepare the next solve
             preparation_start = time.perf_counter()
-            x0, reference = self.initial_state(state, reference, tau_ext, pitch, delay_s,
-                                               held_command)
             # By the next sample less the feedback's own deadline.
             window = self.settings.sample_time_s - self.settings.deadline_s
             next_prepared, record.preparation_rollouts = self.prepare(
-                x0, reference, tau_ext, pitch, plan,
+                problem.data.x0, problem.data.reference, tau_ext, pitch, plan,
                 begin + window if math.isfinite(window) else math.inf,
                 context.get_discrete_state(self._last_reference_index).CopyToVector())
             discrete_state.get_mutable_vector(self._last_reference_index).SetFromVector(
-                reference)
+                problem.data.reference)
             discrete_state.get_mutable_vector(self._prepared_index).SetFromVector(
                 self.backend.prepared_vector(next_prepared))
             record.preparation_ms = 1e3 * (time.perf_counter() - preparation_start)
