@@ -84,6 +84,15 @@ def test_noise_is_a_function_of_seed_stream_and_sample_only():
     assert not np.allclose(a, sensor_noise(3, 1, 18, 4))
 
 
+@pytest.mark.parametrize("size", [2, 3])
+def test_successive_samples_never_share_a_draw(size):
+    """Each sample's normals come from counter blocks of its own: no draw repeats over 20000
+    samples (normals by rejection sometimes take more than one block's 4 words; blocks
+    counted on from the sample's number would then hand the next sample's draws out again)."""
+    draws = np.concatenate([sensor_noise(7, 2, k, size) for k in range(20000)])
+    assert np.unique(draws).size == draws.size
+
+
 def test_noise_free_sensor_samples_and_holds_the_input():
     ramp = TrajectorySource(PiecewisePolynomial.FirstOrderHold([0.0, 1.0], [[0.0, 1.0]]))
     readings = _readings(SampledSensor(1, H, 0.0), ramp, 20)

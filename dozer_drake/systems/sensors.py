@@ -14,9 +14,11 @@ from dozer_drake.parameters import SensorParams
 def sensor_noise(seed: int, stream: int, sample: int, size: int) -> np.ndarray:
     """Standard normal noise of one sample: a counter-based generator (Philox) keyed by the
     seed and the sensor's stream and counted by the sample's number, so the noise depends on
-    nothing but these three integers (no generator state outside the Context)."""
+    nothing but these three integers (no generator state outside the Context). The sample's
+    number is the counter's second word: the generator counts blocks in the first, so each
+    sample draws from blocks of its own even when a normal's rejection takes more than one."""
     bit_generator = np.random.Philox(key=np.array([seed, stream], dtype=np.uint64),
-                                     counter=np.array([sample, 0, 0, 0], dtype=np.uint64))
+                                     counter=np.array([0, sample, 0, 0], dtype=np.uint64))
     return np.random.Generator(bit_generator).standard_normal(size)
 
 
