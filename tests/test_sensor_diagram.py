@@ -4,11 +4,8 @@ bit reproducibility, and the unchanged diagram when everything is off."""
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, ZeroOrderHold
-from pydrake.trajectories import PiecewisePolynomial
 
-from dozer_drake.diagram import build_diagram
+from dozer_drake.diagram import build_diagram, set_initial_state
 from dozer_drake.scenario import Scenario, with_overrides
 from dozer_drake.simulation import simulate
 
@@ -82,25 +79,42 @@ def test_compensated_delays_are_wired_through_the_compensator_and_the_dead_time(
     assert scenario.measurement_age_s() == pytest.approx(0.02)
 
 
-def test_dead_time_hold_delays_a_held_command_by_exactly_the_dead_time():
-    """A staircase held over Ts (as the NMPC's command), sampled by ZeroOrderHold(Ts, d):
-    the output at t is the staircase at t - d."""
-    ts, d = 0.04, 0.025
-    times = ts * np.arange(8)
-    steps = PiecewisePolynomial.ZeroOrderHold(times, np.array([np.arange(8.0)]))
-    builder = DiagramBuilder()
-    source = builder.AddSystem(TrajectorySource(steps))
-    hold = builder.AddSystem(ZeroOrderHold(ts, 1, d))
-    builder.Connect(source.get_output_port(), hold.get_input_port())
-    logger = LogVectorOutput(hold.get_output_port(), builder, 0.005)
-    simulator = Simulator(builder.Build())
-    simulator.AdvanceTo(0.27)
-    log = logger.FindLog(simulator.get_context())
-    t, y = log.sample_times(), log.data()[0]
-    # A log at an event time sees the value before that update: compare off the edges.
-    away = np.abs(((t - d) / ts) - np.round((t - d) / ts)) > 1e-6
-    expected = np.where(t - d < 0, 0.0, np.floor((t - d) / ts + 1e-9))
-    np.testing.assert_array_equal(y[away], expected[away])
+def test_valve_sees_the_controllers_command_exactly_the_dead_time_later():
+    """In the built diagram (the `valve_dead_time` hold of diagram._add_command_path): the
+    command the valve receives switches from the controller's command of t_{k-1} to that of
+    t_k at t_k + d, not before, not later. Read just before and just after each switch. The
+    dead time 25 ms does not divide Ts (40 ms), so a hold with another period also fails."""
+    scenario = with_overrides(Scenario(), {"controller": "nmpc",
+                                           "delays.valve_dead_time_s": 0.025,
+                                           "nmpc.deadline_ms": ".inf"})
+    ts, d = scenario.nmpc.sample_time_s, scenario.delays.valve_dead_time_s
+    diagram = build_diagram(scenario)
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    set_initial_state(diagram, context, scenario)
+    controller, valve = diagram.GetSubsystemByName("controller"), diagram.GetSubsystemByName(
+        "valve")
+
+    def sent() -> float:
+        return controller.GetOutputPort("command").Eval(
+            controller.GetMyContextFromRoot(context))[0]
+
+    def received() -> float:
+        return valve.GetInputPort("command").Eval(valve.GetMyContextFromRoot(context))[0]
+
+    eps = 1e-4  # 0.1 ms either side of an event: inside the sample, far beyond rounding
+    commands = []
+    for k in range(8):
+        simulator.AdvanceTo(k * ts + eps)
+        commands.append(sent())  # the command of t_k, held until t_{k+1}
+        if k > 0:
+            simulator.AdvanceTo(k * ts + d - eps)
+            assert received() == commands[k - 1], k
+        simulator.AdvanceTo(k * ts + d + eps)
+        assert received() == commands[k], k
+    # The blade starts off its reference, so every sample sends another command: a hold
+    # that passed the wrong one would be seen.
+    assert len(set(commands)) == len(commands), commands
 
 
 def test_sensed_run_is_reproducible_bit_for_bit_and_seeded():
