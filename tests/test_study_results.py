@@ -1,0 +1,355 @@
+"""A study's results on disk (dozer_drake.analysis.study_results) on tables built here, without
+a simulation: the summary of each scenario and variant against numpy's percentiles of that
+group's own values, its markdown table, the results table's two files and its resume, and the
+data each figure draws (read back from the Figure's artists, not its pixels)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.figure import Figure
+
+from dozer_drake.analysis import study_results
+
+SCENARIOS = ["trench", "stationary"]
+VARIANTS = ["paper", "observer"]
+ERRORS = ("world_error_max_m", "world_error_rms_m")
+
+
+def _failed(scenario: str, variant: str, sample: int) -> dict:
+    """A run that raised: its row has no metrics (as sweep.run_sample writes it)."""
+    return {"scenario": scenario, "variant": variant, "sample": sample, "status": "failed",
+            "error_type": "ValueError", "error_message": "refused"}
+
+
+def _study_table() -> tuple[pd.DataFrame, dict]:
+    """Four groups, rows interleaved: (trench, paper) with failures among its runs,
+    (trench, observer) with NaN metrics in finished runs, (stationary, paper) where every run
+    failed, (stationary, observer) all finished. Returns the frame and, per group, what the
+    summary must report, derived from the values drawn here."""
+    rng = np.random.default_rng(17)
+    rows, expected = [], {}
+
+    def finished(scenario, variant, count):
+        values = {"world_error_max_m": rng.uniform(1e-3, 9e-3, count),
+                  "world_error_rms_m": rng.uniform(1e-4, 9e-4, count),
+                  "solve_ms_max": rng.uniform(20.0, 90.0, count),
+                  "solve_ms_median": rng.uniform(5.0, 15.0, count),
+                  "solver_failures": rng.integers(0, 3, count),
+                  "deadline_misses": rng.integers(0, 4, count)}
+        group = [{"scenario": scenario, "variant": variant, "sample": i, "status": "ok",
+                  "error_type": "", "error_message": ""}
+                 | {name: v[i].item() for name, v in values.items()} for i in range(count)]
+        rows.extend(group)
+        return values, group
+
+    values, _ = finished("trench", "paper", 9)
+    rows += [_failed("trench", "paper", 9), _failed("trench", "paper", 10)]
+    # A failed run that carries metric values all the same: its status decides, so its huge
+    # values must stay out of every statistic and count.
+    rows.append(_failed("trench", "paper", 11) | dict.fromkeys(ERRORS, 1.0)
+                | {"solve_ms_max": 1e4, "solve_ms_median": 1e4, "solver_failures": 50,
+                   "deadline_misses": 70})
+    expected["trench", "paper"] = {"samples": 12, "failed": 3} | values
+
+    values, group = finished("trench", "observer", 8)
+    # Finished runs without some metric (NaN, e.g. a run without solves): left out of that
+    # metric's statistics, still counted as finished runs; a missing count adds nothing.
+    group[2]["world_error_rms_m"] = math.nan
+    group[5]["solve_ms_max"] = math.nan
+    group[6]["deadline_misses"] = math.nan
+    expected["trench", "observer"] = {
+        "samples": 8, "failed": 0,
+        **{name: np.delete(v, {"world_error_rms_m": [2], "solve_ms_max": [5],
+                               "deadline_misses": [6]}.get(name, []))
+           for name, v in values.items()}}
+
+    rows += [_failed("stationary", "paper", i) for i in range(4)]
+    expected["stationary", "paper"] = {"samples": 4, "failed": 4}
+
+    values, _ = finished("stationary", "observer", 5)
+    expected["stationary", "observer"] = {"samples": 5, "failed": 0} | values
+
+    order = rng.permutation(len(rows))  # summarize must select each group, not slice
+    return pd.DataFrame.from_records([rows[i] for i in order]), expected
+
+
+@pytest.fixture
+def table():
+    return _study_table()
+
+
+def test_summary_per_group_is_numpys_percentiles_of_that_groups_finished_runs(table):
+    frame, expected = table
+    entries = study_results.summarize(frame, SCENARIOS, VARIANTS)
+    assert [(e["scenario"], e["variant"]) for e in entries] == [
+        (s, v) for s in SCENARIOS for v in VARIANTS]
+    for entry in entries:
+        want = expected[entry["scenario"], entry["variant"]]
+        assert (entry["samples"], entry["failed"]) == (want["samples"], want["failed"])
+        if "world_error_max_m" not in want:
+            continue  # the group where every run failed: test_a_group_where_every_run_failed
+        for metric in ERRORS:
+            values = want[metric]
+            assert entry[f"{metric}_p50"] == pytest.approx(np.percentile(values, 50), rel=1e-12)
+            assert entry[f"{metric}_p95"] == pytest.approx(np.percentile(values, 95), rel=1e-12)
+            assert entry[f"{metric}_max"] == values.max()
+        assert entry["solve_ms_max_p95"] == pytest.approx(
+            np.percentile(want["solve_ms_max"], 95), rel=1e-12)
+        assert entry["solve_ms_median_p50"] == pytest.approx(
+            np.median(want["solve_ms_median"]), rel=1e-12)
+        assert entry["solver_failures"] == want["solver_failures"].sum()
+        assert entry["deadline_misses"] == want["deadline_misses"].sum()
+        assert isinstance(entry["deadline_misses"], int)  # summary.json needs a plain int
+
+
+def test_a_group_where_every_run_failed_reports_its_failures_and_no_statistics(table):
+    frame, _ = table
+    entries = study_results.summarize(frame, SCENARIOS, VARIANTS)
+    (failed,) = [e for e in entries if (e["scenario"], e["variant"]) == ("stationary", "paper")]
+    assert (failed["samples"], failed["failed"]) == (4, 4)
+    statistics = [f"{m}_{s}" for m in ERRORS for s in study_results.SUMMARY_PERCENTILES]
+    for name in statistics + ["solve_ms_max_p95", "solve_ms_median_p50"]:
+        assert failed[name] is None, name
+    # No finished run: no solver failure nor deadline miss among them.
+    assert (failed["solver_failures"], failed["deadline_misses"]) == (0, 0)
+    # A study where every run failed has no metric columns at all: the same summary.
+    group = frame[(frame["scenario"] == "stationary") & (frame["variant"] == "paper")]
+    only_failures = group.dropna(axis="columns", how="all")
+    assert "world_error_max_m" not in only_failures
+    (alone,) = study_results.summarize(only_failures, ["stationary"], ["paper"])
+    assert (alone["samples"], alone["failed"]) == (4, 4)
+    assert all(alone[name] is None for name in statistics)
+
+
+def _markdown_rows(markdown: str) -> tuple[list[str], list[list[str]]]:
+    """The table's header cells and its rows' cells."""
+    lines = [line for line in markdown.splitlines() if line.startswith("|")]
+    cells = [[cell.strip() for cell in line.strip("|").split("|")] for line in lines]
+    assert set(lines[1]) == {"|", "-"}  # the header's separator
+    return cells[0], cells[2:]
+
+
+def _numbers(cell: str) -> list[float | None]:
+    return [None if part == "-" else float(part) for part in cell.split(" / ")]
+
+
+def test_markdown_summary_rows_carry_each_groups_numbers(table):
+    frame, expected = table
+    entries = study_results.summarize(frame, SCENARIOS, VARIANTS)
+    markdown = study_results.markdown_summary(entries, "Study t: 12 samples, seed 17")
+    assert markdown.startswith("# Study t: 12 samples, seed 17\n")
+    head, rows = _markdown_rows(markdown)
+    assert head[-1] == "deadline misses"
+    assert len(rows) == len(entries) and all(len(row) == len(head) for row in rows)
+    for row, entry in zip(rows, entries, strict=True):
+        want = expected[entry["scenario"], entry["variant"]]
+        assert row[:4] == [entry["scenario"], entry["variant"], str(want["samples"]),
+                           str(want["failed"])]
+        for cell, metric in zip(row[4:6], ERRORS, strict=True):
+            if metric not in want:
+                assert _numbers(cell) == [None, None, None]
+                continue
+            values = 1e3 * want[metric]  # the table is in mm
+            # Printed with 2 decimals: half a unit of the last digit.
+            np.testing.assert_allclose(
+                _numbers(cell), [np.percentile(values, 50), np.percentile(values, 95),
+                                 values.max()], rtol=0, atol=0.005 + 1e-9)
+        if "solve_ms_max" in want:
+            # Printed with 1 decimal.
+            assert float(row[6]) == pytest.approx(np.percentile(want["solve_ms_max"], 95),
+                                                  abs=0.05 + 1e-9)
+            assert [int(row[7]), int(row[8])] == [want["solver_failures"].sum(),
+                                                  want["deadline_misses"].sum()]
+        else:
+            assert row[6:] == ["-", "0", "0"]
+
+
+def test_a_table_without_deadline_or_failure_counts_prints_no_numbers_for_them(table):
+    frame, _ = table
+    entries = study_results.summarize(frame.drop(columns=["deadline_misses", "solver_failures"]),
+                                      SCENARIOS, VARIANTS)
+    assert not any("deadline_misses" in e or "solver_failures" in e for e in entries)
+    head, rows = _markdown_rows(study_results.markdown_summary(entries, "t"))
+    assert "deadline misses" not in head and head[-1] == "solver failures"
+    assert all(row[-1] == "-" for row in rows)
+
+
+# ResultsTable: its public behaviour (append, keys, frame, finish, a new table on the same
+# folder, the two files), not how it writes them.
+
+def _run_row(variant: str, sample: int, **metrics) -> dict:
+    return {"scenario": "trench", "variant": variant, "sample": sample, "status": "ok",
+            **metrics}
+
+
+def _by_variant_then_last_sample_first(row: dict) -> tuple:
+    """An order that is neither the append order nor the rows' natural one."""
+    return row["variant"], -int(row["sample"])
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path, keep_default_na=False, na_values=[""])
+
+
+def test_results_table_appends_sorts_and_resumes_from_its_folder(tmp_path):
+    rows = [_failed("trench", "paper", 1),  # no metric columns: they appear later
+            _run_row("paper", 0, world_error_max_m=2e-3, solves=40),
+            _run_row("observer", 0, world_error_max_m=3e-3, solves=40),
+            _run_row("paper", 2, world_error_max_m=1e-3, solves=41, solve_ms_max=55.0),
+            _run_row("observer", 1, world_error_max_m=4e-3, solves=39, solve_ms_max=60.0)]
+    table = study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first)
+    assert table.keys() == set() and table.frame().empty
+    for row in rows[:3]:
+        table.append(dict(row))
+    assert table.keys() == {("trench", "paper", 1), ("trench", "paper", 0),
+                            ("trench", "observer", 0)}
+
+    # Interrupted here: a new table on the folder has every appended row and runs only the rest.
+    again = study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first)
+    assert again.keys() == table.keys()
+    for row in rows[3:]:
+        again.append(dict(row))
+    assert again.keys() == {(r["scenario"], r["variant"], r["sample"]) for r in rows}
+    frame = again.frame()
+    assert list(zip(frame["variant"], frame["sample"], strict=True)) == [
+        ("observer", 1), ("observer", 0), ("paper", 2), ("paper", 1), ("paper", 0)]
+    assert set(frame.columns) == {name for row in rows for name in row}
+    for row in rows:  # each row's values in its place, a column it lacks NaN
+        (index,) = np.flatnonzero((frame["variant"] == row["variant"])
+                                  & (frame["sample"] == row["sample"]))
+        for name in frame.columns:
+            if name in row:
+                assert frame.at[index, name] == row[name], name
+            else:
+                assert pd.isna(frame.at[index, name]), name
+    # The CSV holds every finished run already, each column of it (an interrupted study
+    # keeps them), in any order ...
+    def by_run(table: pd.DataFrame) -> pd.DataFrame:
+        return table.sort_values(["variant", "sample"], ignore_index=True)
+
+    pd.testing.assert_frame_equal(by_run(_read_csv(tmp_path / "results.csv")), by_run(frame),
+                                  check_dtype=False, check_like=True)
+    # ... and once finished, the same table as the Parquet file, in the same order.
+    again.finish()
+    parquet = pd.read_parquet(tmp_path / "results.parquet")
+    pd.testing.assert_frame_equal(parquet, frame, check_dtype=False)
+    pd.testing.assert_frame_equal(_read_csv(tmp_path / "results.csv"), parquet,
+                                  check_dtype=False)
+    # A third table on the finished folder reads back the same table.
+    pd.testing.assert_frame_equal(
+        study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first).frame(),
+        frame, check_dtype=False)
+
+
+# The figures: what each one draws, read back from the Figure written to the path.
+
+@pytest.fixture
+def drawn(monkeypatch) -> dict[Path, Figure]:
+    """Path -> the Figure saved to it (still holding its artists after it is closed)."""
+    figures = {}
+    save = Figure.savefig
+
+    def record(figure, path, *args, **kwargs):
+        figures[Path(path)] = figure
+        return save(figure, path, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", record)
+    return figures
+
+
+def _ok(frame: pd.DataFrame, scenario: str, variant: str) -> pd.DataFrame:
+    return frame[(frame["scenario"] == scenario) & (frame["variant"] == variant)
+                 & (frame["status"] == "ok")]
+
+
+def test_ecdf_draws_each_variants_sorted_errors_against_i_over_n(table, drawn, tmp_path):
+    frame, expected = table
+    path = study_results.plot_ecdf(frame, SCENARIOS, VARIANTS, tmp_path / "ecdf.png")
+    assert path.is_file()
+    axes = drawn[path].axes
+    assert [ax.get_title() for ax in axes] == [f"{s}: max |world error| per run"
+                                               for s in SCENARIOS]
+    for ax, scenario in zip(axes, SCENARIOS, strict=True):
+        lines = {line.get_label(): line for line in ax.get_lines()}
+        finished = [v for v in VARIANTS if "world_error_max_m" in expected[scenario, v]]
+        values = {v: np.sort(1e3 * expected[scenario, v]["world_error_max_m"]) for v in finished}
+        # No curve for a variant whose every run failed.
+        assert set(lines) == {f"{v} ({values[v].size} runs)" for v in finished}
+        for variant in finished:
+            line = lines[f"{variant} ({values[variant].size} runs)"]
+            n = values[variant].size
+            np.testing.assert_array_equal(line.get_xdata(), values[variant])
+            np.testing.assert_array_equal(line.get_ydata(), np.arange(1, n + 1) / n)
+            assert line.get_drawstyle() == "steps-post"
+
+
+def test_error_against_parameters_draws_each_runs_value_and_error(table, drawn, tmp_path):
+    frame, expected = table
+    rng = np.random.default_rng(3)
+    frame = frame.assign(factor=rng.uniform(0.8, 1.2, len(frame)),
+                         observer_on=rng.integers(0, 2, len(frame)).astype(bool))
+    parameters = {"factor": "factor (factor)", "observer_on": "observer_on"}
+    assert study_results.plot_error_against_parameters(frame, SCENARIOS, VARIANTS, {},
+                                                       tmp_path / "none.png") is None
+    path = study_results.plot_error_against_parameters(frame, SCENARIOS, VARIANTS, parameters,
+                                                       tmp_path / "parameters.png")
+    axes = np.reshape(drawn[path].axes, (len(SCENARIOS), len(parameters)))
+    for row_axes, scenario in zip(axes, SCENARIOS, strict=True):
+        for ax, (parameter, label) in zip(row_axes, parameters.items(), strict=True):
+            assert ax.get_xlabel() == label
+            lines = {line.get_label(): line for line in ax.get_lines()}
+            assert set(lines) == set(VARIANTS)
+            for variant in VARIANTS:
+                runs = _ok(frame, scenario, variant)
+                x = runs[parameter].to_numpy(dtype=float)  # a boolean axis: False 0, True 1
+                np.testing.assert_array_equal(lines[variant].get_xdata(), x)
+                np.testing.assert_array_equal(lines[variant].get_ydata(),
+                                              1e3 * runs["world_error_max_m"].to_numpy())
+                if "world_error_max_m" not in expected[scenario, variant]:
+                    assert x.size == 0
+            if parameter == "observer_on":
+                assert [t.get_text() for t in ax.get_xticklabels()] == ["False", "True"]
+                np.testing.assert_array_equal(ax.get_xticks(), [0, 1])
+
+
+@pytest.mark.filterwarnings("ignore:No artists with labels found")  # the all-failed group
+def test_worst_runs_draws_the_traces_of_the_largest_errors(table, drawn, tmp_path):
+    frame, _ = table
+    # Each finished run's trace, its max |error| being the row's world_error_max_m.
+    (tmp_path / "runs").mkdir()
+    rng = np.random.default_rng(4)
+    traces, files = {}, []
+    for index, run in frame.iterrows():
+        if run["status"] != "ok":
+            files.append("")
+            continue
+        time_s = np.linspace(0.0, 1.0, 26)
+        shape = np.sin(2 * np.pi * rng.uniform(0.5, 2.0) * time_s)
+        error = run["world_error_max_m"] * shape / np.max(np.abs(shape))
+        name = f"runs/{run['scenario']}__{run['variant']}__{run['sample']:05d}.npz"
+        np.savez_compressed(tmp_path / name, time_s=time_s, world_error_m=error)
+        traces[name] = (time_s, error)
+        files.append(name)
+    frame = frame.assign(trace_file=files)
+    path = study_results.plot_worst_runs(frame, SCENARIOS, VARIANTS, tmp_path,
+                                         tmp_path / "worst.png", count=2)
+    axes = np.reshape(drawn[path].axes, (len(SCENARIOS), len(VARIANTS)))
+    for row_axes, scenario in zip(axes, SCENARIOS, strict=True):
+        for ax, variant in zip(row_axes, VARIANTS, strict=True):
+            runs = _ok(frame, scenario, variant)
+            # The two largest max errors, found by sorting (not nlargest).
+            worst = runs.sort_values("world_error_max_m", ascending=False).iloc[:2]
+            lines = [line for line in ax.get_lines()
+                     if str(line.get_label()).startswith("sample")]
+            assert [line.get_label() for line in lines] == [
+                f"sample {r['sample']} (max {1e3 * r['world_error_max_m']:.2f} mm)"
+                for _, r in worst.iterrows()]
+            for line, (_, run) in zip(lines, worst.iterrows(), strict=True):
+                time_s, error = traces[run["trace_file"]]
+                np.testing.assert_array_equal(line.get_xdata(), time_s)
+                np.testing.assert_array_equal(line.get_ydata(), 1e3 * error)
