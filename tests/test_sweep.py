@@ -1,6 +1,8 @@
 """`dozer-drake sweep` on Dask: a 4-sample study on a 2-worker LocalCluster through the
-command, the results table against independent computations, a resumed study, the same table
-from the same seed, and a worker killed in the middle of a study."""
+command, the results table against independent computations and each run's stored trace, a
+resumed study, the same table from the same seed, and a worker killed in the middle of a study;
+the refusals before anything runs (another study in the folder, bad cluster options, workers
+of other versions, two scenarios of one name) and a study's scenario files found beside it."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import os
 import shutil
 import signal
 import time
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +20,12 @@ import pytest
 
 from dozer_drake import cli, sweep
 from dozer_drake.analysis.metrics import compute_metrics
+from dozer_drake.analysis.outputs import shipped_scenario_path
 from dozer_drake.analysis.study_results import timing_column
+from dozer_drake.errors import UsageError
 from dozer_drake.scenario import dump_scenario, load_scenario
 from dozer_drake.simulation import simulate
-from dozer_drake.study import draw_samples, load_study
+from dozer_drake.study import draw_samples, load_study, study_path
 
 # Stationary for 1 s; the 20 t arm mass fails the model's check J >= m d^2 (a recorded
 # failure), the other choice runs.
@@ -145,12 +150,152 @@ def test_resume_runs_only_the_missing_samples_and_reproduces_the_table(finished,
     assert sweep.run_study(study, out, client=client, progress=False).ran == 0
 
 
-def test_another_study_in_the_same_folder_is_refused(finished, study_file):
+# Two runs of half a second in which the blade moves (in the 1 s study above it holds still:
+# its errors are rounding-level and alike), so that each run's trace differs from the other's.
+MOVING = """
+name: moving
+scenarios: [stationary]
+overrides: {duration_s: 0.5, nmpc.deadline_ms: .inf, reference.at: "[0.0, 0.5]",
+            reference.elevation_m: "[0.03, 0.0]"}
+parameters:
+  - {path: model.cylinder.bulk_modulus_pa, distribution: uniform, low: 0.7, high: 1.3,
+     relative: true}
+samples: 2
+"""
+
+
+def test_each_rows_world_error_max_is_the_max_of_its_own_stored_trace(client, tmp_path):
+    sweep.run_study(load_study(data=MOVING), tmp_path, client=client, progress=False)
+    table = pd.read_parquet(tmp_path / "results.parquet")
+    assert table["status"].tolist() == ["ok", "ok"]
+    assert table["world_error_max_m"].nunique() == 2  # a row read from the other's trace fails
+    for _, run in table.iterrows():
+        with np.load(tmp_path / run["trace_file"]) as trace:
+            time_s, error = trace["time_s"], trace["world_error_m"]
+        # The whole run's trace: every logged sample, up to the 0.5 s duration.
+        assert time_s.size == run["log_samples"] and time_s[-1] == pytest.approx(0.5, abs=1e-9)
+        assert run["world_error_max_m"] == np.max(np.abs(error))
+        # Summation order may differ from metrics.py's: a few ulps.
+        assert run["world_error_rms_m"] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-12)
+
+
+def test_another_study_in_the_same_folder_is_refused(finished, study_file, capsys):
+    recorded = {name: (finished / name).read_bytes()
+                for name in ("study.yaml", "results.parquet", "results.csv", "summary.json")}
     with pytest.raises(SystemExit) as stop:
-        cli.main(["sweep", str(study_file), "--out", str(finished), "--seed", "4"])
+        cli.main(["sweep", str(study_file), "--out", str(finished), "--seed", "4", "--quiet"])
     assert stop.value.code == 2
-    with pytest.raises(SystemExit):
-        cli.main(["sweep", str(study_file), "--workers", "2", "--scheduler", "tcp://x:1"])
+    assert (f"dozer-drake sweep: error: {finished} holds the results of another study (it "
+            f"differs in seed): give another --out, or remove {finished}\n"
+            ) in capsys.readouterr().err
+    # Refused before anything is written: the folder still holds the first study.
+    assert {name: (finished / name).read_bytes() for name in recorded} == recorded
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--workers", "2", "--scheduler", "tcp://x:1"],
+     "--workers applies to the LocalCluster only: the cluster at --scheduler has its own "
+     "workers"),
+    (["--workers", "0"], "--workers 0: accepted an integer >= 1"),
+])
+def test_bad_cluster_arguments_are_refused_naming_the_option(study_file, tmp_path, capsys,
+                                                             arguments, message):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["sweep", str(study_file), "--out", str(out), "--quiet", *arguments])
+    assert stop.value.code == 2
+    # The command's own error, not argparse's (which exits with 2 as well).
+    assert capsys.readouterr().err == f"dozer-drake sweep: error: {message}\n"
+    assert not out.exists()
+
+
+class _Workers:
+    """A stand-in for a Dask client: `run` calls the function here, once per worker address,
+    and changes the second worker's answer by `changed`; or raises `error`."""
+
+    def __init__(self, changed: dict | None = None, error: Exception | None = None):
+        self.changed, self.error, self.calls = changed or {}, error, 0
+
+    def run(self, function):
+        self.calls += 1
+        if self.error is not None:
+            raise self.error
+        return {"tcp://10.0.0.1:4001": function(),
+                "tcp://10.0.0.2:4002": function() | self.changed}
+
+
+def test_workers_with_the_clients_versions_pass_the_check():
+    workers = _Workers()
+    sweep.check_workers(workers)
+    assert workers.calls == 1
+
+
+@pytest.mark.parametrize("package", sweep.WORKER_PACKAGES)
+def test_a_worker_with_another_version_of_a_package_is_refused_naming_both(package):
+    client = {name: metadata.version(name) for name in sweep.WORKER_PACKAGES}
+    with pytest.raises(UsageError) as error:
+        sweep.check_workers(_Workers(changed={package: "0.0.1"}))
+    assert str(error.value) == (f"worker tcp://10.0.0.2:4002 has {{'{package}': '0.0.1'}}, the "
+                                f"client {client}: install the same versions on every worker")
+
+
+@pytest.mark.parametrize("error", [ModuleNotFoundError("No module named 'pydrake'"),
+                                   RuntimeError("numba could not compile the model")])
+def test_a_worker_that_cannot_import_the_simulation_is_refused(error):
+    with pytest.raises(UsageError) as refused:
+        sweep.check_workers(_Workers(error=error))
+    assert str(refused.value) == ("a worker cannot import the simulation: "
+                                  f"{type(error).__name__}: {error}")
+
+
+def _scenario_file(path: Path, name: str, duration_s: float) -> Path:
+    """The shipped stationary scenario under another name and duration."""
+    text = Path(shipped_scenario_path("stationary")).read_text()
+    text = text.replace("name: stationary", f"name: {name}").replace(
+        "duration_s: 10.0", f"duration_s: {duration_s}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("names, label", [
+    (["stationary", "stationary"], "stationary"),
+    (["blade run", "blade_run"], "blade_run"),  # distinct names, one file label
+])
+def test_two_scenarios_of_one_name_are_refused_before_anything_runs(tmp_path, capsys, names,
+                                                                    label):
+    for folder, name in zip("ab", names, strict=True):
+        _scenario_file(tmp_path / folder / "scenario.yaml", name, 0.5)
+    study_file = tmp_path / "twice.yaml"
+    study_file.write_text("name: twice\nscenarios: [a/scenario.yaml, b/scenario.yaml]\n")
+    with pytest.raises(UsageError, match=f"^study 'twice': two scenarios are named '{label}': "
+                                         "give them distinct names$"):
+        sweep.base_scenarios(load_study(study_file))
+    # Through the command: refused before the output folder is made.
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["sweep", str(study_file), "--out", str(out), "--quiet"])
+    assert stop.value.code == 2
+    assert f"two scenarios are named '{label}'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_studys_scenario_files_are_found_relative_to_the_study_file(tmp_path, monkeypatch):
+    _scenario_file(tmp_path / "studies" / "scenarios" / "short.yaml", "short", 0.5)
+    (tmp_path / "studies" / "relative.yaml").write_text(
+        "name: relative\nscenarios: [scenarios/short.yaml, stationary]\n")
+    # The same relative path from the working directory names another file: never to be read.
+    _scenario_file(tmp_path / "scenarios" / "short.yaml", "decoy", 0.25)
+    elsewhere = tmp_path / "elsewhere"
+    _scenario_file(elsewhere / "scenarios" / "short.yaml", "decoy", 0.25)
+    for cwd, given in ((tmp_path, "studies/relative.yaml"),
+                       (elsewhere, "../studies/relative.yaml"),
+                       (elsewhere, str(tmp_path / "studies" / "relative.yaml"))):
+        monkeypatch.chdir(cwd)
+        bases = sweep.base_scenarios(load_study(study_path(given)))
+        assert list(bases) == [("short", "baseline"), ("stationary", "baseline")], (cwd, given)
+        assert bases["short", "baseline"].duration_s == 0.5
+        assert bases["stationary", "baseline"].duration_s == 10.0
 
 
 def test_a_worker_killed_mid_study_loses_no_sample(finished, study_file, client, tmp_path):
