@@ -3,6 +3,12 @@ of 2 (or the given) workers, in one run, and the runs per minute of each with th
 
     python -m dozer_drake.sweep_bench [STUDY_OR_FILE] [--workers 1 2] [--samples N]
                                       [--repeats R] [--out DIR]
+    python -m dozer_drake.sweep_bench --table-rows 100000 [--out DIR]
+
+With --table-rows, only the results table's bookkeeping is measured (`table_benchmark`): that
+many synthetic 60-column rows appended through the study's table (`ResultsTable`, as
+`sweep.run_study` uses it), the time of each append printed per thousand rows, a resume in the
+middle (after a torn append) and the compaction at the end.
 
 Each count gets a new cluster whose workers are warmed up first (the simulation imported and a
 0.2 s NMPC run done, so the compiled model is loaded); the time counted is from the first run's
@@ -22,9 +28,13 @@ import statistics
 import sys
 from pathlib import Path
 
+import time
+
+import numpy as np
 import pandas as pd
 
 from dozer_drake import sweep
+from dozer_drake.analysis.study_results import ResultsTable
 from dozer_drake.bench import machine_info
 from dozer_drake.study import load_study, study_path
 
@@ -35,6 +45,102 @@ def warm_up() -> float:
     from dozer_drake.simulation import simulate
 
     return simulate(resolve_scenario("stationary", {"duration_s": 0.2})).wall_time_s
+
+
+SCENARIOS = ("trench", "stationary")
+VARIANTS = ("paper", "observer")
+
+
+def synthetic_row(key: tuple[str, str, int], rng: np.random.Generator) -> dict:
+    """A row shaped like a real study's (60 columns: who and which values, the status, 43
+    metrics, the worker's timings, the run's files); one run in 50 failed (17 columns)."""
+    scenario, variant, sample = key
+    drawn = {f"parameter_{i}": float(rng.uniform(0.8, 1.2)) for i in range(4)}
+    row = {"scenario": scenario, "variant": variant, "sample": sample,
+           "seed": int(rng.integers(2**31 - 1)), **drawn,
+           "overrides": json.dumps({f"model.section.field_{i}_si": v * 1234.5
+                                    for i, v in enumerate(drawn.values())})}
+    if rng.random() < 0.02:
+        row |= {"status": "failed", "error_type": "ValueError",
+                "error_message": "ArmParams.inertia_about_joint_kg_m2: refused"}
+    else:
+        row |= {"status": "ok", "error_type": "", "error_message": ""}
+        row |= {f"metric_{i:02d}_m": float(rng.lognormal(-7.0, 1.0)) for i in range(30)}
+        row |= {f"count_{i}": int(rng.integers(0, 500)) for i in range(9)}
+        row |= {f"unset_{i}": None for i in range(4)}
+    return row | {"worker": f"node-{sample % 64:02d}:{4000 + sample % 7}",
+                  "sample_wall_s": float(rng.uniform(1.0, 5.0)),
+                  "sample_cpu_s": float(rng.uniform(1.0, 5.0)),
+                  "scenario_file": f"runs/{scenario}__{variant}__{sample:05d}.yaml",
+                  "trace_file": f"runs/{scenario}__{variant}__{sample:05d}.npz"}
+
+
+def table_benchmark(rows: int, out: Path, seed: int = 0, make_table=ResultsTable,
+                    resume: bool = True) -> dict:
+    """Appends `rows` synthetic rows (runs of 2 scenarios x 2 variants, in a shuffled finishing
+    order) through a results table in `out`, timing each append; with `resume`, halfway the
+    table is dropped unfinished after a torn append (half of a row's line in the pending file,
+    as a crash in the middle of writing it leaves) and a new table on the folder goes on, as a
+    resumed study does; at the end the table is finished (compacted) and read back."""
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    samples = -(-rows // (len(SCENARIOS) * len(VARIANTS)))
+    keys = [(s, v, i) for s in SCENARIOS for v in VARIANTS for i in range(samples)][:rows]
+    order = {key: position for position, key in enumerate(keys)}
+    rng = np.random.default_rng(seed)
+    finishing = [keys[i] for i in rng.permutation(rows)]
+
+    def position(row: dict) -> tuple:  # as sweep.run_study sorts
+        key = (row["scenario"], row["variant"], int(row["sample"]))
+        return order.get(key, len(order)), key
+
+    table = make_table(out, sort_key=position)
+    seconds = np.empty(rows)
+    resumed_s = None
+    for index, key in enumerate(finishing):
+        if resume and index == rows // 2:
+            start = time.perf_counter()
+            table.close()
+            line = json.dumps(synthetic_row(key, rng)).encode()
+            with open(table.pending, "ab") as stream:
+                stream.write(line[:len(line) // 2])
+            table = make_table(out, sort_key=position)
+            resumed_s = time.perf_counter() - start
+            if table.keys() != set(finishing[:index]):
+                raise RuntimeError("the resumed table lost rows or kept the torn one")
+        row = synthetic_row(key, rng)
+        start = time.perf_counter()
+        table.append(row)
+        seconds[index] = time.perf_counter() - start
+    start = time.perf_counter()
+    table.finish()
+    finish_s = time.perf_counter() - start
+    compacted = pd.read_parquet(out / "results.parquet")
+    if list(zip(compacted["scenario"], compacted["variant"], compacted["sample"],
+                strict=True)) != keys:
+        raise RuntimeError("the compacted table is not every row in the study's order")
+    return {"rows": rows, "append_s": seconds, "append_total_s": float(seconds.sum()),
+            "resume_s": resumed_s, "finish_s": finish_s,
+            "parquet_bytes": (out / "results.parquet").stat().st_size}
+
+
+def print_table_benchmark(result: dict) -> None:
+    seconds = result["append_s"]
+    blocks = [seconds[i:i + 1000] for i in range(0, seconds.size, 1000)]
+    print(f"results table: {result['rows']} rows, per thousand rows the median / p99 / total "
+          "of an append:")
+    for number, block in enumerate(blocks, start=1):
+        print(f"  rows {1000 * (number - 1) + 1:>6}-{1000 * (number - 1) + block.size:<6} "
+              f"median {1e6 * np.median(block):7.1f} us  p99 {1e6 * np.percentile(block, 99):8.1f}"
+              f" us  total {1e3 * block.sum():8.1f} ms")
+    medians = [np.median(block) for block in blocks]
+    resume = (f", resume halfway (torn append cut off, CSV rewritten) {result['resume_s']:.2f} s"
+              if result["resume_s"] is not None else "")
+    print(f"appends {result['append_total_s']:.2f} s in all (median of the last thousand "
+          f"{medians[-1] / medians[0]:.2f}x the first's){resume}, compaction at the end "
+          f"{result['finish_s']:.2f} s; total "
+          f"{result['append_total_s'] + result['finish_s'] + (result['resume_s'] or 0):.2f} s")
 
 
 def measure(study, workers: int, out: Path) -> dict:
@@ -65,7 +171,18 @@ def main(argv=None) -> int:
     parser.add_argument("--samples", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--out", default="out/sweep_bench")
+    parser.add_argument("--table-rows", type=int, default=None, metavar="N",
+                        help="measure the results table alone, with N synthetic rows")
     args = parser.parse_args(argv)
+    if args.table_rows is not None:
+        result = table_benchmark(args.table_rows, Path(args.out) / "table")
+        print_table_benchmark(result)
+        summary = {k: v for k, v in result.items() if k != "append_s"}
+        summary["append_us_median_per_thousand"] = [
+            1e6 * float(np.median(result["append_s"][i:i + 1000]))
+            for i in range(0, args.table_rows, 1000)]
+        (Path(args.out) / "table_bench.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return 0
     study = load_study(study_path(args.study), samples=args.samples)
     out = Path(args.out)
     machine = machine_info()

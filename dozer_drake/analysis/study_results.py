@@ -2,9 +2,12 @@
 
 The table (``results.parquet`` and ``results.csv``, one row per run: scenario, variant, sample,
 its seed and sampled values, its scalar metrics, its error if it failed) is written as the runs
-finish: the Parquet file is rewritten whole after every row (atomically, so it is always a
-valid file) and the CSV gets the row appended, so an interrupted study keeps every finished
-run. On a rerun the Parquet file is the record: the CSV is rewritten from it.
+finish, at a constant cost per row: each row is appended as one JSON line to
+``results.pending.jsonl`` (the record until the study finishes) and one line to the CSV, so an
+interrupted study keeps every finished run. When the study finishes the rows are compacted once
+into ``results.parquet``, sorted, the CSV is rewritten sorted like it, and the pending file is
+removed. On a rerun the Parquet file and the pending rows are the record: the CSV is rewritten
+from them.
 """
 
 from __future__ import annotations
@@ -34,48 +37,236 @@ def timing_column(name: str) -> bool:
     return name in TIMING_COLUMNS or name.startswith("solve_ms_")
 
 
+PENDING_NAME = "results.pending.jsonl"
+"""The rows appended since the last compaction into results.parquet, one JSON object a line."""
+
+
 class ResultsTable:
-    """results.parquet + results.csv in a study's folder, kept in step row by row."""
+    """results.parquet + results.csv in a study's folder, a finished run's row appended to both
+    in constant time (see the module docstring). The rows are held in memory as well (about
+    2 kB each for a 60-column row), so that the compaction reads nothing back.
+
+    Columns are in the order the rows bring them: a column new to the table goes after the
+    column before it in its row (so every run's columns keep their order, whether the first
+    row is a failed run's or not).
+
+    A crash in the middle of an append leaves a torn last line in the pending file: a new table
+    on the folder cuts it off and keeps every complete line before it (the torn row's run is
+    missing from `keys`, so a resumed study runs it again). A run whose row is both in
+    results.parquet and in the pending file (a crash between the compaction and the pending
+    file's removal) is one row."""
 
     def __init__(self, folder: Path, sort_key: Callable[[dict], tuple]):
         self.parquet = folder / "results.parquet"
         self.csv = folder / "results.csv"
+        self.pending = folder / PENDING_NAME
         self._sort_key = sort_key
-        self._csv_columns: list[str] | None = None
-        self.rows: list[dict] = []
+        self._rows: dict[tuple, dict] = {}
+        self._columns: list[str] = []
+        self._column_set: set[str] = set()
+        self._names: dict[str, str] = {}
+        """One string per column name, shared by every row (not one per row)."""
+        self._json_names: dict[str, tuple[str, str]] = {}
+        """A row's column name -> the shared one and its JSON text (with the colon)."""
+        self._pending_stream = None
+        self._csv_stream = None
+        self._csv_spans: dict[tuple, tuple[int, int]] = {}
+        """Each row's line in results.csv, as (start, end) byte offsets, once this table has
+        written the file (None before)."""
+        self._csv_size: int | None = None
         if self.parquet.is_file():
-            self.rows = pd.read_parquet(self.parquet).to_dict("records")
+            frame = pd.read_parquet(self.parquet)
+            names = [self._name(name) for name in frame.columns]
+            # Column by column (to_dict's per-value boxing is 10x slower), the same values.
+            for values in zip(*(frame[name].tolist() for name in frame.columns), strict=True):
+                self._add(dict(zip(names, values, strict=True)))
+        if self.pending.is_file():
+            for row in _read_pending(self.pending):
+                self._add({self._name(name): value for name, value in row.items()})
+        if self._rows:
             self._write_csv()
 
     def keys(self) -> set[tuple]:
         """(scenario, variant, sample) of every row."""
-        return {(r["scenario"], r["variant"], int(r["sample"])) for r in self.rows}
+        return set(self._rows)
 
     def frame(self) -> pd.DataFrame:
-        """The rows sorted by `sort_key`, columns in their first appearance's order."""
-        rows = sorted(self.rows, key=self._sort_key)
-        columns = list(dict.fromkeys(name for row in rows for name in row))
-        return pd.DataFrame.from_records(rows, columns=columns)
+        """The rows sorted by `sort_key`, in the table's columns."""
+        return pd.DataFrame.from_records(self._sorted_rows(), columns=self._columns)
 
     def append(self, row: dict) -> None:
-        """Adds a finished run's row to both files at once."""
-        self.rows.append(row)
-        _replace(self.parquet, lambda path: self.frame().to_parquet(path, index=False))
-        if self._csv_columns is None or any(name not in self._csv_columns for name in row):
-            self._write_csv()
-        else:
-            with open(self.csv, "a", newline="") as stream:
-                pd.DataFrame([row], columns=self._csv_columns).to_csv(stream, header=False,
-                                                                      index=False)
+        """Adds a finished run's row to both files at once: one line each, flushed."""
+        key = _row_key(row)
+        if key in self._rows:
+            raise ValueError(f"run {key} is in {self.pending.parent} already: a run has one row")
+        line, cells, row = self._encode(row)
+        if self._pending_stream is None:
+            self._pending_stream = open(self.pending, "ab")  # noqa: SIM115 - kept open
+        self._pending_stream.write(line.encode("ascii"))
+        self._pending_stream.flush()
+        if self._add(row) or self._csv_size is None:
+            self._write_csv()  # a new column (at most once per column), or the first row
+            return
+        if self._csv_stream is None:
+            self._csv_stream = open(self.csv, "ab")  # noqa: SIM115 - kept open
+        self._write_csv_line(self._csv_stream, key, cells)
+        self._csv_stream.flush()
 
     def finish(self) -> None:
-        """Rewrites the CSV sorted like the Parquet file."""
-        self._write_csv()
+        """Compacts the rows into results.parquet (sorted, written through a temporary file),
+        puts the CSV's lines in the same order, then removes the pending file."""
+        rows = self._sorted_rows()
+        if rows:
+            frame = pd.DataFrame.from_records(rows, columns=self._columns)
+            _replace(self.parquet, lambda path: frame.to_parquet(path, index=False))
+        self._sort_csv([_row_key(row) for row in rows])
+        self.close()
+        self.pending.unlink(missing_ok=True)
+
+    def close(self) -> None:
+        """Closes the two files' streams (every row is on disk already)."""
+        for stream in (self._pending_stream, self._csv_stream):
+            if stream is not None:
+                stream.close()
+        self._pending_stream = self._csv_stream = None
+
+    def _name(self, name: str) -> str:
+        return self._names.setdefault(name, name)
+
+    def _add(self, row: dict) -> bool:
+        """Holds the row (a later row of the same run replaces it); True if it brought a new
+        column."""
+        self._rows[_row_key(row)] = row
+        if self._column_set.issuperset(row):
+            return False
+        previous = None
+        for name in row:
+            if name not in self._column_set:
+                at = self._columns.index(previous) + 1 if previous is not None else 0
+                self._columns.insert(at, name)
+                self._column_set.add(name)
+            previous = name
+        return True
+
+    def _sorted_rows(self) -> list[dict]:
+        return sorted(self._rows.values(), key=self._sort_key)
+
+    def _encode(self, row: dict) -> tuple[str, dict[str, str], dict]:
+        """The row's JSON line, its CSV cells by column and the row as held (its column names
+        shared, numpy scalars as Python's), each float's text made once for both files (a
+        float's text is most of an append's cost)."""
+        parts, cells, held = [], {}, {}
+        json_names, float_text = self._json_names, float.__repr__
+        for name, value in row.items():
+            kind = type(value)
+            if kind is float:
+                text = float_text(value)
+                json_text = _JSON_NONFINITE.get(text, text)
+                cell = "" if text == "nan" else text  # as pandas writes NaN
+            elif kind is str:
+                json_text = _json_string(value)
+                cell = _csv_text(value)
+            elif kind is int:
+                json_text = cell = int.__repr__(value)
+            elif kind is bool:
+                json_text, cell = ("true", "True") if value else ("false", "False")
+            elif value is None:
+                json_text, cell = "null", ""
+            elif isinstance(value, np.generic) and type(value.item()) in _SCALARS:
+                return self._encode({**row, name: value.item()})
+            else:
+                raise TypeError(f"results table column {name!r}: a {kind.__name__} value; "
+                                "accepted a number, a boolean, a string or None")
+            known = json_names.get(name)
+            if known is None:
+                known = json_names[name] = (self._name(name), _json_string(name) + ":")
+            name, key_text = known
+            parts.append(key_text + json_text)
+            cells[name] = cell
+            held[name] = value
+        return "{" + ",".join(parts) + "}\n", cells, held
+
+    def _write_csv_line(self, stream, key: tuple, cells: dict[str, str]) -> None:
+        data = (",".join([cells.get(name, "") for name in self._columns]) + "\n").encode()
+        stream.write(data)
+        self._csv_spans[key] = (self._csv_size, self._csv_size + len(data))
+        self._csv_size += len(data)
 
     def _write_csv(self) -> None:
-        frame = self.frame()
-        _replace(self.csv, lambda path: frame.to_csv(path, index=False))
-        self._csv_columns = list(frame.columns)
+        """Writes the CSV whole (through a temporary file): its header and every row,
+        sorted."""
+        self._write_csv_lines([(_row_key(row), self._encode(row)[1])
+                               for row in self._sorted_rows()], self._write_csv_line)
+
+    def _sort_csv(self, keys: list[tuple]) -> None:
+        """The CSV's lines put in the order of `keys`: the bytes moved, not written anew."""
+        if self._csv_stream is not None:
+            self._csv_stream.flush()
+        if (self._csv_size is None or not self.csv.is_file()
+                or self.csv.stat().st_size != self._csv_size):
+            self._write_csv()  # no CSV from this table yet, or changed by another
+            return
+        data, spans = self.csv.read_bytes(), self._csv_spans
+
+        def move(stream, key, span):
+            start, end = span
+            stream.write(data[start:end])
+            self._csv_spans[key] = (self._csv_size, self._csv_size + end - start)
+            self._csv_size += end - start
+
+        self._write_csv_lines([(key, spans[key]) for key in keys], move)
+
+    def _write_csv_lines(self, lines: list[tuple], write_line) -> None:
+        """A new CSV: the header, then write_line(stream, key, line) for each line."""
+        if self._csv_stream is not None:
+            self._csv_stream.close()
+            self._csv_stream = None
+        header = (",".join(_csv_text(name) for name in self._columns) + "\n").encode()
+        self._csv_spans, self._csv_size = {}, len(header)
+        temporary = self.csv.with_name(self.csv.name + ".tmp")
+        with open(temporary, "wb") as stream:
+            stream.write(header)
+            for key, line in lines:
+                write_line(stream, key, line)
+        os.replace(temporary, self.csv)
+
+
+_SCALARS = (bool, int, float, str, type(None))
+_JSON_NONFINITE = {"nan": "NaN", "inf": "Infinity", "-inf": "-Infinity"}
+"""JSON's texts of the floats that json.loads reads back (Python's json module writes them
+so)."""
+_json_string = json.encoder.encode_basestring_ascii
+
+
+def _csv_text(text: str) -> str:
+    """A text as a CSV cell, quoted where it must be (as pandas and the csv module quote)."""
+    if "," in text or '"' in text or "\n" in text or "\r" in text:
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def _row_key(row: dict) -> tuple:
+    return row["scenario"], row["variant"], int(row["sample"])
+
+
+def _read_pending(path: Path) -> list[dict]:
+    """The rows of a pending file, its torn last line (one without its line end) cut off."""
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1
+    if end < len(data):  # a crash in the middle of an append
+        with open(path, "r+b") as stream:
+            stream.truncate(end)
+    rows = []
+    for number, line in enumerate(data[:end].split(b"\n")[:-1], start=1):
+        try:
+            row = json.loads(line)
+        except ValueError as error:
+            row = error
+        if not isinstance(row, dict):
+            raise ValueError(f"{path}: line {number} is not a row of the results table "
+                             f"({row}): remove that line to rerun its run")
+        rows.append(row)
+    return rows
 
 
 def _replace(path: Path, write: Callable[[Path], None]) -> None:
