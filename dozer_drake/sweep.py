@@ -4,15 +4,22 @@
                       [--samples N] [--seed S] [--quiet]
 
 Every sample runs on every scenario and variant of the study; each such run is one Dask task
-(`run_sample`: load the scenario with the sample's values, simulate, compute the metrics). By
-default the tasks run on a `LocalCluster` of one single-threaded worker process per core;
-`--scheduler` joins an existing cluster (e.g. one started by dask-jobqueue on Slurm or PBS).
+(`run_sample`: the scenario with the sample's values, simulated, its metrics). By default the
+tasks run on a `LocalCluster` of one single-threaded worker process per core; `--scheduler`
+joins an existing cluster (e.g. one started by dask-jobqueue on Slurm or PBS).
+
+A task carries only the sample's values: each worker holds the study's base scenarios (each
+scenario with its variant), given to it once by a Dask WorkerPlugin (`study_plugin`, also on a
+worker that joins or restarts later), parsed once, and warmed up by one short run per variant
+(pydrake and the compiled model loaded), so that a run's time is its simulation and solves.
 
 DIR holds: study.yaml (the study as run) and base/ (each scenario with its variant, before the
-sample's values), results.parquet and results.csv (one row per run, written as each finishes,
-see dozer_drake.analysis.study_results), runs/ (each run's scenario as run and its world-error
-trace), summary.json and summary.md (per scenario and variant), and the figures. A rerun into
-the same DIR runs only what is missing; a DIR of another study is refused.
+sample's values), results.csv and results.parquet (one row per run: the CSV appended as each
+run finishes, the Parquet file written once when the study ends or is interrupted, the rows
+kept in results.pending.jsonl until then; see dozer_drake.analysis.study_results), runs/ (each
+run's scenario as run and its world-error trace), summary.json and summary.md (per scenario
+and variant), and the figures. A rerun into the same DIR runs only what is missing; a DIR of
+another study is refused.
 
 Failures never drop a run: a run that raises (a sampled value the scenario's validation
 refuses, a simulation error) is a row with its error type and message, and a run whose worker
@@ -22,6 +29,8 @@ died is run again on another worker (up to ALLOWED_FAILURES times, then recorded
 from __future__ import annotations
 
 import argparse
+import functools
+import hashlib
 import json
 import logging
 import os
@@ -38,9 +47,11 @@ import yaml
 
 from dozer_drake.analysis import study_results
 from dozer_drake.errors import UsageError
-from dozer_drake.scenario import Scenario, dump_scenario, load_scenario
+from dozer_drake.scenario import Scenario, dump_scenario, load_scenario, with_overrides
 from dozer_drake.study import (Sample, Study, draw_samples, dump_study, load_study,
                                sample_overrides, shipped_study_names, study_path)
+
+logger = logging.getLogger(__name__)
 
 ALLOWED_FAILURES = 3
 """How often a run may lose its worker before it is recorded as failed (Dask's
@@ -55,6 +66,9 @@ WORKER_PACKAGES = ("dozer_drake", "drake", "numba", "numpy")
 """Packages whose versions every worker must share with the client (checked before the
 study starts, by importing the simulation and the compiled model on each worker)."""
 
+WARM_UP_DURATION_S = 0.05
+"""The simulated time of a worker's warm-up run per variant (a solve or two)."""
+
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -64,8 +78,9 @@ class RunSpec:
     """The scenario's name (its label in the table)."""
     variant: str
     sample: Sample
-    base_yaml: str
-    """The scenario with the study's overrides and the variant's, as YAML."""
+    base: str
+    """Its base scenario (the scenario with the study's overrides and the variant's) by the
+    digest of its YAML (`base_digest`), as the workers hold it."""
     values: dict
     """Dotted path -> value that the sample sets on the base."""
 
@@ -90,6 +105,29 @@ def scalar_metrics(metrics: dict) -> dict:
             if value is None or (isinstance(value, (int, float)) and name != "scenario")}
 
 
+_BASE_TEXTS: dict[str, str] = {}
+"""Where runs execute (a worker): base digest -> the base scenario's YAML (`hold_bases`)."""
+
+
+def base_digest(text: str) -> str:
+    """The name of a base scenario: the digest of its YAML."""
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def hold_bases(texts: dict[str, str]) -> None:
+    """Gives this process the base scenarios (digest -> YAML) that runs refer to."""
+    _BASE_TEXTS.update(texts)
+
+
+@functools.lru_cache(maxsize=64)
+def _base_scenario(base: str) -> Scenario:
+    """A base scenario parsed once per process (`with_overrides` copies it for each run)."""
+    if base not in _BASE_TEXTS:
+        raise RuntimeError(f"this worker has no base scenario {base}: the study's worker "
+                           "plugin (sweep.study_plugin) is not registered on its cluster")
+    return load_scenario(data=_BASE_TEXTS[base])
+
+
 def run_sample(spec: RunSpec) -> dict:
     """Runs one sample on a worker: its row, and for a run that finished its world-error
     trace and its scenario as run. An exception is caught and recorded in the row."""
@@ -99,8 +137,9 @@ def run_sample(spec: RunSpec) -> dict:
     start, cpu_start = time.perf_counter(), time.process_time()
     row = spec.row_head()
     trace, scenario_yaml = None, None
+    base = _base_scenario(spec.base)  # outside the try: a worker without bases is no run's error
     try:
-        scenario = load_scenario(data=spec.base_yaml, overrides=spec.values)
+        scenario = with_overrides(base, spec.values)
         scenario_yaml = dump_scenario(scenario)
         result = simulate(scenario)
         row |= {"status": "ok", "error_type": "", "error_message": "",
@@ -117,6 +156,43 @@ def run_sample(spec: RunSpec) -> dict:
 def _failure(error: BaseException) -> dict:
     return {"status": "failed", "error_type": type(error).__name__,
             "error_message": str(error) or repr(error)}
+
+
+def warm_up(texts: dict[str, str], bases: list[str]) -> float:
+    """Holds the base scenarios (digest -> YAML) and runs each of `bases` briefly
+    (WARM_UP_DURATION_S), so that a worker's first run of the study does not load what every
+    run needs (the compiled model's kernels from numba's cache, the controller's first-use
+    set-up); returns its wall time (s). A failed warm-up run is logged: the study's own runs
+    record their errors."""
+    start = time.perf_counter()
+    hold_bases(texts)
+    for base in bases:
+        spec = RunSpec("warm-up", "", Sample(-1, 0, {}), base,
+                       {"duration_s": WARM_UP_DURATION_S})
+        row = run_sample(spec)["row"]
+        if row["status"] != "ok":
+            logger.warning("the warm-up run of base scenario %s failed: %s: %s", base,
+                           row["error_type"], row["error_message"])
+    return time.perf_counter() - start
+
+
+def study_plugin(texts: dict[str, str], bases: list[str]):
+    """A Dask WorkerPlugin that calls `warm_up(texts, bases)` on every worker of the cluster,
+    those there now and those that join or restart later (the scheduler keeps it), before the
+    worker runs a task. Named by the bases, so that registering it again replaces it."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class StudyBases(WorkerPlugin):
+        # Defined here, not at the module's top, so that importing this module does not import
+        # distributed; Dask pickles the class by value.
+        def __init__(self, texts: dict[str, str], bases: list[str]):
+            self.texts, self.bases = texts, bases
+            self.name = "dozer_drake.sweep-" + base_digest("".join(sorted(texts)))
+
+        def setup(self, worker):
+            warm_up(self.texts, self.bases)
+
+    return StudyBases(texts, bases)
 
 
 def worker_environment() -> dict:
@@ -200,10 +276,18 @@ def base_scenarios(study: Study) -> dict[tuple[str, str], Scenario]:
     return bases
 
 
-def run_specs(study: Study, bases: dict[tuple[str, str], Scenario]) -> list[RunSpec]:
-    """Every run of the study, scenario by scenario, variant by variant, sample by sample."""
+def base_texts(bases: dict[tuple[str, str], Scenario]) -> dict[tuple[str, str], str]:
+    """(scenario label, variant) -> the base scenario's YAML."""
+    return {key: dump_scenario(base) for key, base in bases.items()}
+
+
+def run_specs(study: Study, bases: dict[tuple[str, str], Scenario],
+              texts: dict[tuple[str, str], str] | None = None) -> list[RunSpec]:
+    """Every run of the study, scenario by scenario, variant by variant, sample by sample
+    (`texts`: the bases' YAML, `base_texts`)."""
+    texts = base_texts(bases) if texts is None else texts
     samples = draw_samples(study)
-    return [RunSpec(label, variant, sample, dump_scenario(base),
+    return [RunSpec(label, variant, sample, base_digest(texts[label, variant]),
                     sample_overrides(study, sample, base))
             for (label, variant), base in bases.items() for sample in samples]
 
@@ -266,7 +350,8 @@ def run_study(study: Study, out_dir: str | Path, scheduler: str | None = None,
     out = Path(out_dir)
     bases = base_scenarios(study)
     record_study(out, study, bases)
-    specs = run_specs(study, bases)
+    texts = base_texts(bases)
+    specs = run_specs(study, bases, texts)
     order = {key: i for i, key in enumerate(spec.key for spec in specs)}
 
     def position(row: dict) -> tuple:
@@ -278,16 +363,24 @@ def run_study(study: Study, out_dir: str | Path, scheduler: str | None = None,
     done = table.keys()
     todo = [spec for spec in specs if spec.key not in done]
     run_wall_s = 0.0
-    if todo:
-        runs_dir = out / "runs"
-        runs_dir.mkdir(exist_ok=True)
-        context = dask_client(scheduler, workers) if client is None else nullcontext(client)
-        with context as active:
-            check_workers(active)
-            start = time.perf_counter()
-            _run_on(active, todo, len(specs), table, runs_dir, progress, on_row, study.name)
-            run_wall_s = time.perf_counter() - start
-    table.finish()
+    try:
+        if todo:
+            runs_dir = out / "runs"
+            runs_dir.mkdir(exist_ok=True)
+            context = dask_client(scheduler, workers) if client is None else nullcontext(client)
+            with context as active:
+                check_workers(active)
+                # One warm-up run per variant, of its first scenario.
+                warm = list({variant: base_digest(text)
+                             for (_, variant), text in texts.items()}.values())
+                active.register_plugin(study_plugin(
+                    {base_digest(text): text for text in texts.values()}, warm))
+                start = time.perf_counter()
+                _run_on(active, todo, len(specs), table, runs_dir, progress, on_row,
+                        study.name)
+                run_wall_s = time.perf_counter() - start
+    finally:
+        table.finish()  # also when interrupted: results.parquet holds every finished run
     files = [table.parquet, table.csv] + summarize_study(study, out, table.frame(), bases)
     return StudyOutcome(out, json.loads((out / "summary.json").read_text()), len(specs),
                         len(todo), run_wall_s, files)
@@ -298,15 +391,18 @@ def _run_on(client, todo: list[RunSpec], total: int, table, runs_dir: Path, prog
     from dask.distributed import as_completed
     from tqdm import tqdm
 
-    futures = {client.submit(run_sample, spec, key=f"{spec.file_stem}-{uuid.uuid4().hex[:8]}",
-                             retries=TASK_RETRIES, pure=False): spec for spec in todo}
+    keys = [f"{spec.file_stem}-{uuid.uuid4().hex[:8]}" for spec in todo]
+    futures = dict(zip(client.map(run_sample, todo, key=keys, retries=TASK_RETRIES, pure=False),
+                       todo, strict=True))
     failed = 0
     with tqdm(total=total, initial=total - len(todo), unit="run", desc=name,
               disable=not progress, dynamic_ncols=True) as bar:
-        for future in as_completed(futures):
+        # The results are fetched by the client's event loop as the runs finish, while this
+        # loop stores the previous ones.
+        for future, result in as_completed(futures, with_results=True, raise_errors=False):
             spec = futures.pop(future)
             if future.status == "finished":
-                outcome = future.result()
+                outcome = result
             else:  # the task itself failed: e.g. its worker died ALLOWED_FAILURES times
                 outcome = {"row": spec.row_head() | _failure(_task_error(future)),
                            "trace": None, "scenario_yaml": None}
@@ -314,7 +410,7 @@ def _run_on(client, todo: list[RunSpec], total: int, table, runs_dir: Path, prog
             row = _store_run(outcome, spec, runs_dir)
             table.append(row)
             failed += row["status"] != "ok"
-            bar.set_postfix(failed=failed)
+            bar.set_postfix(failed=failed, refresh=False)  # the bar redraws at its own rate
             bar.update()
             if on_row is not None:
                 on_row(row, client)
@@ -383,8 +479,8 @@ def _run(args: argparse.Namespace) -> int:
     try:
         outcome = run_study(study, out, args.scheduler, args.workers, progress=not args.quiet)
     except KeyboardInterrupt:
-        print(f"\ninterrupted: the finished runs are in {out}/results.parquet; the same "
-              "command resumes the study", flush=True)
+        print(f"\ninterrupted: the finished runs are in {out}/results.parquet and "
+              "results.csv; the same command resumes the study", flush=True)
         raise
     print(outcome.report())
     return 0

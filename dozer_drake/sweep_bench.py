@@ -1,21 +1,34 @@
 """How a study's throughput scales with the workers: the same study on a LocalCluster of 1 and
-of 2 (or the given) workers, in one run, and the runs per minute of each with their ratio.
+of 2 (or the given) workers, in one run, and the runs per minute of each with their ratio;
+what a run costs beyond its simulation (--overhead); the results table's bookkeeping alone
+(--table-rows).
 
     python -m dozer_drake.sweep_bench [STUDY_OR_FILE] [--workers 1 2] [--samples N]
                                       [--repeats R] [--out DIR]
+    python -m dozer_drake.sweep_bench [STUDY_OR_FILE] --overhead [--workers 2] [--samples N]
     python -m dozer_drake.sweep_bench --table-rows 100000 [--out DIR]
-
-With --table-rows, only the results table's bookkeeping is measured (`table_benchmark`): that
-many synthetic 60-column rows appended through the study's table (`ResultsTable`, as
-`sweep.run_study` uses it), the time of each append printed per thousand rows, a resume in the
-middle (after a torn append) and the compaction at the end.
 
 Each count gets a new cluster whose workers are warmed up first (the simulation imported and a
 0.2 s NMPC run done, so the compiled model is loaded); the time counted is from the first run's
 submission to the last run's row (`StudyOutcome.run_wall_s`), into an empty folder each time.
 With --repeats the median over the repeats is reported. The 1-minute load average before and
-after each measurement is printed with it: other processes on the machine lower the ratio. The runs, their tables and the figures
-go to DIR/<workers>w_<repeat>/, the figures of the measurement to DIR/sweep_bench.json.
+after each measurement is printed with it: other processes on the machine lower the ratio. The
+runs, their tables and the figures go to DIR/<workers>w_<repeat>/, the figures of the
+measurement to DIR/sweep_bench.json.
+
+With --overhead, the study runs once on a new LocalCluster of the first --workers count, not
+warmed up but by the sweep itself, and what a run costs beyond its simulation and solves is
+printed (`overhead`, also in DIR/overhead.json): per run (medians) the task's wall time on its
+worker against the simulation's own (`sim_wall_s`, the solves included) and the solves' (solves
+x mean solve time), a worker's first run against the others, the client's time per row
+(building the run's spec, storing its trace and scenario, appending its row, fetching its
+result), the workers' idle time per run, and the start-up (cluster, workers' check, plugin and
+warm-up).
+
+With --table-rows, only the results table's bookkeeping is measured (`table_benchmark`): that
+many synthetic 60-column rows appended through the study's table (`ResultsTable`, as
+`sweep.run_study` uses it), the time of each append printed per thousand rows, a resume in the
+middle (after a torn append) and the compaction at the end (DIR/table_bench.json).
 """
 
 from __future__ import annotations
@@ -26,9 +39,9 @@ import os
 import shutil
 import statistics
 import sys
-from pathlib import Path
-
 import time
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -143,6 +156,107 @@ def print_table_benchmark(result: dict) -> None:
           f"{result['append_total_s'] + result['finish_s'] + (result['resume_s'] or 0):.2f} s")
 
 
+@contextmanager
+def timed(owner, name: str, seconds: list[float]):
+    """Replaces owner.name (a function or method) by one that appends each call's wall time
+    to `seconds`; restored on exit."""
+    original = getattr(owner, name)
+
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            seconds.append(time.perf_counter() - start)
+
+    setattr(owner, name, wrapper)
+    try:
+        yield seconds
+    finally:
+        setattr(owner, name, original)
+
+
+def overhead(study, workers: int, out: Path) -> dict:
+    """The study on a new LocalCluster (no warm-up but the sweep's own), into an empty `out`:
+    where the time goes beyond the simulations (see the module docstring)."""
+    from distributed import Client, Future
+
+    if out.exists():
+        shutil.rmtree(out)
+    calls = {name: [] for name in ("run_specs", "check_workers", "register_plugin",
+                                   "store_run", "append", "result")}
+    start = time.perf_counter()
+    with sweep.dask_client(workers=workers) as client:
+        client.wait_for_workers(workers)
+        cluster_s = time.perf_counter() - start
+        with (timed(sweep, "run_specs", calls["run_specs"]),
+              timed(sweep, "check_workers", calls["check_workers"]),
+              timed(Client, "register_plugin", calls["register_plugin"]),
+              timed(sweep, "_store_run", calls["store_run"]),
+              timed(ResultsTable, "append", calls["append"]),
+              timed(Future, "result", calls["result"])):
+            start = time.perf_counter()
+            outcome = sweep.run_study(study, out, client=client, progress=False)
+            study_s = time.perf_counter() - start
+    table = pd.read_parquet(out / "results.parquet")
+    ok = table[table["status"] == "ok"]
+    task_s = ok["sample_wall_s"].to_numpy()
+    sim_s = ok["sim_wall_s"].to_numpy()
+    solves_s = (ok["solves"] * ok["solve_ms_mean"] / 1e3).to_numpy()
+    # A worker's first run is its lowest sample of the first variant (runs are submitted in
+    # the table's order and each worker takes the next): against the median of the others.
+    first = ok.groupby("worker", sort=False).head(1).index
+    others = ok.drop(index=first)
+    runs = len(table)
+    return {
+        "study": study.name, "workers": workers, "runs": runs, "failed": runs - len(ok),
+        "task_s": float(np.median(task_s)), "sim_s": float(np.median(sim_s)),
+        "solves_s": float(np.median(solves_s)),
+        "task_overhead_s": float(np.median(task_s - sim_s)),
+        "first_run_extra_s": float(np.median(ok.loc[first, "sample_wall_s"])
+                                   - np.median(others["sample_wall_s"])),
+        "first_run_sim_extra_s": float(np.median(ok.loc[first, "sim_wall_s"])
+                                       - np.median(others["sim_wall_s"])),
+        "specs_per_run_s": sum(calls["run_specs"]) / runs,
+        "store_run_s": float(np.median(calls["store_run"])),
+        "append_s": float(np.median(calls["append"])),
+        "append_last_s": calls["append"][-1],
+        "result_s": float(np.median(calls["result"])) if calls["result"] else 0.0,
+        # Worker time not spent in a task: dispatch, the client's bookkeeping, the tail.
+        "idle_per_run_s": (workers * outcome.run_wall_s - float(table["sample_wall_s"].sum()))
+        / runs,
+        "cluster_start_s": cluster_s, "check_workers_s": sum(calls["check_workers"]),
+        "plugin_s": sum(calls["register_plugin"]), "run_wall_s": outcome.run_wall_s,
+        "study_s": study_s, "load_average_1min": os.getloadavg()[0],
+    }
+
+
+def print_overhead(r: dict) -> None:
+    print(f"study {r['study']}: {r['runs']} runs ({r['failed']} failed) on {r['workers']} "
+          f"workers; per run, medians over the finished runs:")
+    rows = [
+        ("task wall on its worker (sample_wall_s)", r["task_s"]),
+        ("  simulation + solves (sim_wall_s)", r["sim_s"]),
+        ("    of which solves", r["solves_s"]),
+        ("  task overhead (task - sim: scenario, diagram, metrics, YAML)",
+         r["task_overhead_s"]),
+        ("a worker's first run, extra wall (numba load, first use)", r["first_run_extra_s"]),
+        ("  of which in its simulation", r["first_run_sim_extra_s"]),
+        ("client: building the run's spec", r["specs_per_run_s"]),
+        ("client: storing trace + scenario file", r["store_run_s"]),
+        ("client: appending the row (median)", r["append_s"]),
+        ("client: appending the row (the last)", r["append_last_s"]),
+        ("client: fetching the result (Future.result)", r["result_s"]),
+        ("workers idle per run (dispatch, client, tail)", r["idle_per_run_s"]),
+    ]
+    for label, value in rows:
+        print(f"  {label:<66} {1e3 * value:9.1f} ms")
+    print(f"start-up: cluster {r['cluster_start_s']:.1f} s, workers' check (imports) "
+          f"{r['check_workers_s']:.1f} s, plugin + warm-up {r['plugin_s']:.1f} s; runs "
+          f"{r['run_wall_s']:.1f} s; the whole study {r['study_s']:.1f} s (load average "
+          f"{r['load_average_1min']:.1f})")
+
+
 def measure(study, workers: int, out: Path) -> dict:
     """One run of the study on a new LocalCluster of `workers` workers."""
     if out.exists():
@@ -173,7 +287,15 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="out/sweep_bench")
     parser.add_argument("--table-rows", type=int, default=None, metavar="N",
                         help="measure the results table alone, with N synthetic rows")
+    parser.add_argument("--overhead", action="store_true",
+                        help="measure what a run costs beyond its simulation and solves")
     args = parser.parse_args(argv)
+    if args.overhead:
+        study = load_study(study_path(args.study), samples=args.samples)
+        result = overhead(study, args.workers[0], Path(args.out) / "overhead")
+        print_overhead(result)
+        (Path(args.out) / "overhead.json").write_text(json.dumps(result, indent=2) + "\n")
+        return 0
     if args.table_rows is not None:
         result = table_benchmark(args.table_rows, Path(args.out) / "table")
         print_table_benchmark(result)

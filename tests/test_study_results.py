@@ -246,6 +246,171 @@ def test_results_table_appends_sorts_and_resumes_from_its_folder(tmp_path):
         frame, check_dtype=False)
 
 
+# The table on disk after a crash, and its compaction: against the rows appended, sorted here.
+
+def _rows_of_every_kind(count: int = 24) -> list[dict]:
+    """Rows as a study writes them, in a shuffled finishing order: finished runs with metrics
+    (floats, ints, None, NaN, inf, numpy scalars), failed runs with fewer columns (a subset, in
+    the same order), a drawn boolean, and texts a CSV must quote (commas, quotes, line breaks,
+    non-ASCII)."""
+    rng = np.random.default_rng(5)
+    rows = []
+    for sample in range(count // 2):
+        for variant in VARIANTS:
+            head = {"scenario": "trench", "variant": variant, "sample": sample,
+                    "seed": int(rng.integers(2**31 - 1)),
+                    "factor": float(rng.uniform(0.8, 1.2)), "observer_on": bool(sample % 3),
+                    "overrides": '{"model.arm.mass_kg": %r}' % float(rng.uniform(2e3, 4e3))}
+            tail = {"worker": f"node-{sample % 3}:{4000 + sample}",
+                    "sample_wall_s": np.float64(rng.uniform(1, 5))}
+            if rng.random() < 0.25:
+                rows.append(head | {"status": "failed", "error_type": "ValueError",
+                                    "error_message": 'refused: "mass", 20 t\nsee ArmParams'}
+                            | tail)
+                continue
+            rows.append(head | {"status": "ok", "error_type": "", "error_message": "",
+                                "world_error_max_m": float(rng.lognormal(-7, 1)),
+                                "solve_ms_max": float(rng.uniform(10, 90)),
+                                "solves": np.int64(rng.integers(40, 60)),
+                                "deadline_overshoot_max_ms": -math.inf if sample % 4 else 1.5,
+                                "preparation_ms_median": None,
+                                "rollout_us_median": math.nan if sample % 5 == 0 else 170.0,
+                                "note": "Überlauf, «ok»"} | tail)
+    # The first row to finish is a failed run's: its columns are not the table's first ones.
+    first_failed = next(i for i, row in enumerate(rows) if row["status"] == "failed")
+    order = [first_failed] + [i for i in rng.permutation(len(rows)) if i != first_failed]
+    return [rows[i] for i in order]
+
+
+def _expected_frame(rows: list[dict]) -> pd.DataFrame:
+    """The table the rows make: sorted by the test's key, in a finished run's columns."""
+    columns = list(next(row for row in rows if row["status"] == "ok"))
+    plain = [{name: value.item() if isinstance(value, np.generic) else value
+              for name, value in row.items()} for row in rows]
+    return pd.DataFrame.from_records(sorted(plain, key=_by_variant_then_last_sample_first),
+                                     columns=columns)
+
+
+def _assert_csv_is(path: Path, frame: pd.DataFrame) -> None:
+    """The CSV reads back as the frame; a CSV writes an empty text as it writes a missing one,
+    so those compare as missing."""
+    expected = frame.replace({"": np.nan})
+    pd.testing.assert_frame_equal(_read_csv(path), expected, check_dtype=False,
+                                  check_exact=True)
+
+
+def test_compaction_gives_the_rows_appended_sorted_and_the_csv_equals_it(tmp_path):
+    rows = _rows_of_every_kind()
+    table = study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first)
+    for row in rows:
+        table.append(dict(row))
+    table.finish()
+    expected = _expected_frame(rows)
+    parquet = pd.read_parquet(tmp_path / "results.parquet")
+    # Every value as appended, bit for bit, each run once, in the sort's order and the columns'
+    # order of a finished run's row (not the first appended row's, a failed run's).
+    pd.testing.assert_frame_equal(parquet, expected, check_dtype=False, check_exact=True)
+    _assert_csv_is(tmp_path / "results.csv", expected)
+    assert not (tmp_path / study_results.PENDING_NAME).exists()
+    pd.testing.assert_frame_equal(table.frame(), expected, check_dtype=False, check_exact=True)
+
+
+def _torn(row: dict, folder: Path) -> bytes:
+    """The first half of the line an append of `row` writes to the pending file: what a crash
+    in the middle of that append leaves (found by appending it to a table of its own)."""
+    folder.mkdir()
+    scratch = study_results.ResultsTable(folder, _by_variant_then_last_sample_first)
+    scratch.append(dict(row))
+    scratch.close()
+    line = (folder / study_results.PENDING_NAME).read_bytes()
+    assert line.endswith(b"\n") and line.count(b"\n") == 1
+    return line[:len(line) // 2]
+
+
+def test_a_resume_after_a_torn_append_keeps_every_complete_row(tmp_path):
+    rows = _rows_of_every_kind()
+    folder = tmp_path / "study"
+    folder.mkdir()
+    table = study_results.ResultsTable(folder, _by_variant_then_last_sample_first)
+    for row in rows[:15]:
+        table.append(dict(row))
+    table.close()
+    # The process dies in the middle of the 16th append: half its line in each file.
+    with open(folder / study_results.PENDING_NAME, "ab") as stream:
+        stream.write(_torn(rows[15], tmp_path / "scratch"))
+    with open(folder / "results.csv", "a") as stream:
+        stream.write("trench,paper,99,1,0.9")
+
+    resumed = study_results.ResultsTable(folder, _by_variant_then_last_sample_first)
+    assert resumed.keys() == {(r["scenario"], r["variant"], r["sample"]) for r in rows[:15]}
+    pd.testing.assert_frame_equal(resumed.frame(), _expected_frame(rows[:15]),
+                                  check_dtype=False, check_exact=True)
+    _assert_csv_is(folder / "results.csv", _expected_frame(rows[:15]))
+    # The torn run runs again, and the rest; a crash now still finds every row (the torn half
+    # was cut off the file, not left to spoil the line after it).
+    for row in rows[15:]:
+        resumed.append(dict(row))
+    again = study_results.ResultsTable(folder, _by_variant_then_last_sample_first)
+    assert again.keys() == {(r["scenario"], r["variant"], r["sample"]) for r in rows}
+    again.finish()
+    expected = _expected_frame(rows)
+    pd.testing.assert_frame_equal(pd.read_parquet(folder / "results.parquet"), expected,
+                                  check_dtype=False, check_exact=True)
+    _assert_csv_is(folder / "results.csv", expected)
+
+
+def test_a_crash_between_compaction_and_removing_the_pending_rows_keeps_one_row_a_run(
+        tmp_path):
+    rows = _rows_of_every_kind(12)
+    table = study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first)
+    for row in rows:
+        table.append(dict(row))
+    table.close()
+    pending = (tmp_path / study_results.PENDING_NAME).read_bytes()
+    table.finish()
+    (tmp_path / study_results.PENDING_NAME).write_bytes(pending)  # as if never removed
+    resumed = study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first)
+    expected = _expected_frame(rows)
+    pd.testing.assert_frame_equal(resumed.frame(), expected, check_dtype=False,
+                                  check_exact=True)
+    _assert_csv_is(tmp_path / "results.csv", expected)
+    resumed.finish()
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "results.parquet"), expected,
+                                  check_dtype=False, check_exact=True)
+
+
+@pytest.mark.parametrize("line", [b'{"scenario": "trench", "varia\n', b"[1, 2]\n"])
+def test_a_pending_line_that_is_not_a_row_is_refused_naming_file_and_line(tmp_path, line):
+    rows = _rows_of_every_kind(4)
+    table = study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first)
+    table.append(dict(rows[0]))
+    table.close()
+    pending = tmp_path / study_results.PENDING_NAME
+    with open(pending, "ab") as stream:  # a spoilt line with a complete row after it
+        stream.write(line)
+        stream.write(pending.read_bytes())
+    with pytest.raises(ValueError, match=f"^{pending}: line 2 is not a row of the results "
+                                         "table .*: remove that line to rerun its run$"):
+        study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first)
+
+
+def test_an_append_of_a_value_that_is_not_a_scalar_or_of_a_run_twice_is_refused(tmp_path):
+    row = _rows_of_every_kind(4)[0]
+    table = study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first)
+    with pytest.raises(TypeError, match="^results table column 'factor': a list value; "
+                                        "accepted a number, a boolean, a string or None$"):
+        table.append(row | {"factor": [0.9, 1.1]})
+    assert table.keys() == set()  # refused before anything was written
+    assert not (tmp_path / study_results.PENDING_NAME).exists()
+    table.append(dict(row))
+    with pytest.raises(ValueError, match=r"^run \('trench', '\w+', \d+\) is in .* already: "
+                                         "a run has one row$"):
+        table.append(dict(row))
+    table.close()
+    assert study_results.ResultsTable(tmp_path, _by_variant_then_last_sample_first).keys() == {
+        (row["scenario"], row["variant"], row["sample"])}
+
+
 # The figures: what each one draws, read back from the Figure written to the path.
 
 @pytest.fixture
