@@ -21,6 +21,7 @@ import pytest
 from dozer_drake import cli, sweep
 from dozer_drake.analysis.metrics import compute_metrics
 from dozer_drake.analysis.outputs import shipped_scenario_path
+from dozer_drake.analysis import study_results
 from dozer_drake.analysis.study_results import timing_column
 from dozer_drake.errors import UsageError
 from dozer_drake.scenario import dump_scenario, load_scenario
@@ -150,6 +151,36 @@ def test_resume_runs_only_the_missing_samples_and_reproduces_the_table(finished,
     assert sweep.run_study(study, out, client=client, progress=False).ran == 0
 
 
+def test_resume_after_the_client_died_mid_append_finds_every_finished_row(finished, client,
+                                                                          tmp_path):
+    full = pd.read_parquet(finished / "results.parquet")
+    out = tmp_path / "crashed"
+    shutil.copytree(finished, out)
+    # As the table is left when the client dies in the middle of appending the third row: no
+    # Parquet file yet, two rows pending and half of the third, the CSV cut in a line.
+    (out / "results.parquet").unlink()
+    rows = full.to_dict("records")
+    lines = []
+    for row in rows[:3]:  # each row's pending line, as a table of its own writes it
+        scratch = tmp_path / f"scratch_{row['sample']}"
+        scratch.mkdir()
+        table = study_results.ResultsTable(scratch, sort_key=lambda r: r["sample"])
+        table.append(row)
+        table.close()
+        lines.append((scratch / study_results.PENDING_NAME).read_bytes())
+    (out / study_results.PENDING_NAME).write_bytes(
+        lines[0] + lines[1] + lines[2][:len(lines[2]) // 2])
+    (out / "results.csv").write_text((finished / "results.csv").read_text()[:-40])
+    outcome = sweep.run_study(load_study(finished / "study.yaml"), out, client=client,
+                              progress=False)
+    assert (outcome.runs, outcome.ran) == (4, 2)  # the torn row's run and the fourth
+    resumed = pd.read_parquet(out / "results.parquet")
+    pd.testing.assert_frame_equal(_comparable(resumed), _comparable(full), check_exact=True)
+    assert not (out / study_results.PENDING_NAME).exists()
+    csv = pd.read_csv(out / "results.csv", keep_default_na=False, na_values=[""])
+    assert csv["sample"].tolist() == [0, 1, 2, 3]
+
+
 # Two runs of half a second in which the blade moves (in the 1 s study above it holds still:
 # its errors are rounding-level and alike), so that each run's trace differs from the other's.
 MOVING = """
@@ -177,6 +208,20 @@ def test_each_rows_world_error_max_is_the_max_of_its_own_stored_trace(client, tm
         assert run["world_error_max_m"] == np.max(np.abs(error))
         # Summation order may differ from metrics.py's: a few ulps.
         assert run["world_error_rms_m"] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-12)
+
+
+def test_an_interrupted_study_leaves_its_finished_rows_in_the_parquet_file(client, tmp_path):
+    def interrupt(row, active):
+        raise KeyboardInterrupt  # Ctrl-C once the first run's row is written
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_study(load_study(data=MOVING), tmp_path, client=client, progress=False,
+                        on_row=interrupt)
+    table = pd.read_parquet(tmp_path / "results.parquet")
+    assert len(table) == 1 and table["status"].tolist() == ["ok"]
+    assert not (tmp_path / study_results.PENDING_NAME).exists()
+    csv = pd.read_csv(tmp_path / "results.csv", keep_default_na=False, na_values=[""])
+    assert csv["sample"].tolist() == table["sample"].tolist()
 
 
 def test_another_study_in_the_same_folder_is_refused(finished, study_file, capsys):
