@@ -381,3 +381,15 @@ def test_a_worker_killed_mid_study_loses_no_sample(finished, study_file, client,
     first = pd.read_parquet(finished / "results.parquet")
     pd.testing.assert_frame_equal(_comparable(table.iloc[:4]), _comparable(first),
                                   check_exact=True)
+    # The worker started in the killed one's place holds the study's base scenarios too: the
+    # scheduler gives it the study's plugin (a run there needs them). It may still be starting.
+    bases = {sweep.base_digest(text)
+             for text in sweep.base_texts(sweep.base_scenarios(study)).values()}
+    deadline = time.monotonic() + 60
+    while True:
+        held = client.run(lambda: (os.getpid(), set(sweep._BASE_TEXTS)))
+        replaced = len(held) == 2 and killed["pid"] not in {pid for pid, _ in held.values()}
+        if replaced and all(bases <= texts for _, texts in held.values()):
+            break
+        assert time.monotonic() < deadline, f"workers {held}, the bases {bases}"
+        time.sleep(0.2)
