@@ -179,7 +179,7 @@ def timed(owner, name: str, seconds: list[float]):
 def overhead(study, workers: int, out: Path) -> dict:
     """The study on a new LocalCluster (no warm-up but the sweep's own), into an empty `out`:
     where the time goes beyond the simulations (see the module docstring)."""
-    from distributed import Client, Future
+    from distributed import Client, Future, get_task_stream
 
     if out.exists():
         shutil.rmtree(out)
@@ -196,7 +196,8 @@ def overhead(study, workers: int, out: Path) -> dict:
               timed(ResultsTable, "append", calls["append"]),
               timed(Future, "result", calls["result"])):
             start = time.perf_counter()
-            outcome = sweep.run_study(study, out, client=client, progress=False)
+            with get_task_stream(client) as stream:
+                outcome = sweep.run_study(study, out, client=client, progress=False)
             study_s = time.perf_counter() - start
     table = pd.read_parquet(out / "results.parquet")
     ok = table[table["status"] == "ok"]
@@ -204,9 +205,19 @@ def overhead(study, workers: int, out: Path) -> dict:
     sim_s = ok["sim_wall_s"].to_numpy()
     solves_s = (ok["solves"] * ok["solve_ms_mean"] / 1e3).to_numpy()
     # A worker's first run is its lowest sample of the first variant (runs are submitted in
-    # the table's order and each worker takes the next): against the median of the others.
+    # the table's order and each worker takes the next): against the median of the other runs
+    # of that variant (variants differ in their simulation's cost).
     first = ok.groupby("worker", sort=False).head(1).index
     others = ok.drop(index=first)
+    others = others[others["variant"] == ok.loc[first[0], "variant"]]
+    # Between two tasks on one worker: the time from one's end to the next one's start.
+    computes = {}
+    for task in stream.data:
+        for part in task["startstops"]:
+            if part["action"] == "compute":
+                computes.setdefault(task["worker"], []).append((part["start"], part["stop"]))
+    gaps = [b[0] - a[1] for spans in computes.values() for a, b in
+            zip(sorted(spans), sorted(spans)[1:])]
     runs = len(table)
     return {
         "study": study.name, "workers": workers, "runs": runs, "failed": runs - len(ok),
@@ -222,7 +233,9 @@ def overhead(study, workers: int, out: Path) -> dict:
         "append_s": float(np.median(calls["append"])),
         "append_last_s": calls["append"][-1],
         "result_s": float(np.median(calls["result"])) if calls["result"] else 0.0,
-        # Worker time not spent in a task: dispatch, the client's bookkeeping, the tail.
+        "gap_between_tasks_s": float(np.median(gaps)) if gaps else None,
+        # Worker time not spent in a task: the gaps, and the tail (a worker done before the
+        # last run is).
         "idle_per_run_s": (workers * outcome.run_wall_s - float(table["sample_wall_s"].sum()))
         / runs,
         "cluster_start_s": cluster_s, "check_workers_s": sum(calls["check_workers"]),
@@ -247,7 +260,8 @@ def print_overhead(r: dict) -> None:
         ("client: appending the row (median)", r["append_s"]),
         ("client: appending the row (the last)", r["append_last_s"]),
         ("client: fetching the result (Future.result)", r["result_s"]),
-        ("workers idle per run (dispatch, client, tail)", r["idle_per_run_s"]),
+        ("a worker's gap from one task to its next (dispatch)", r["gap_between_tasks_s"]),
+        ("workers idle per run (the gaps and the tail)", r["idle_per_run_s"]),
     ]
     for label, value in rows:
         print(f"  {label:<66} {1e3 * value:9.1f} ms")
