@@ -119,7 +119,7 @@ def hold_bases(texts: dict[str, str]) -> None:
     _BASE_TEXTS.update(texts)
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=256)
 def _base_scenario(base: str) -> Scenario:
     """A base scenario parsed once per process (`with_overrides` copies it for each run)."""
     if base not in _BASE_TEXTS:
@@ -158,13 +158,11 @@ def _failure(error: BaseException) -> dict:
             "error_message": str(error) or repr(error)}
 
 
-def warm_up(texts: dict[str, str], bases: list[str]) -> float:
+def warm_up(texts: dict[str, str], bases: list[str]) -> None:
     """Holds the base scenarios (digest -> YAML) and runs each of `bases` briefly
     (WARM_UP_DURATION_S), so that a worker's first run of the study does not load what every
     run needs (the compiled model's kernels from numba's cache, the controller's first-use
-    set-up); returns its wall time (s). A failed warm-up run is logged: the study's own runs
-    record their errors."""
-    start = time.perf_counter()
+    set-up). A failed warm-up run is logged: the study's own runs record their errors."""
     hold_bases(texts)
     for base in bases:
         spec = RunSpec("warm-up", "", Sample(-1, 0, {}), base,
@@ -173,7 +171,6 @@ def warm_up(texts: dict[str, str], bases: list[str]) -> float:
         if row["status"] != "ok":
             logger.warning("the warm-up run of base scenario %s failed: %s: %s", base,
                            row["error_type"], row["error_message"])
-    return time.perf_counter() - start
 
 
 def study_plugin(texts: dict[str, str], bases: list[str]):
@@ -370,11 +367,11 @@ def run_study(study: Study, out_dir: str | Path, scheduler: str | None = None,
             context = dask_client(scheduler, workers) if client is None else nullcontext(client)
             with context as active:
                 check_workers(active)
-                # One warm-up run per variant, of its first scenario.
-                warm = list({variant: base_digest(text)
-                             for (_, variant), text in texts.items()}.values())
+                warm = {}  # one warm-up run per variant, of its first scenario
+                for (_, variant), text in texts.items():
+                    warm.setdefault(variant, base_digest(text))
                 active.register_plugin(study_plugin(
-                    {base_digest(text): text for text in texts.values()}, warm))
+                    {base_digest(text): text for text in texts.values()}, list(warm.values())))
                 start = time.perf_counter()
                 _run_on(active, todo, len(specs), table, runs_dir, progress, on_row,
                         study.name)
