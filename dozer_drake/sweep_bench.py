@@ -109,7 +109,7 @@ def table_benchmark(rows: int, out: Path, seed: int = 0, make_table=ResultsTable
         return order.get(key, len(order)), key
 
     table = make_table(out, sort_key=position)
-    seconds = np.empty(rows)
+    seconds, cpu_seconds = np.empty(rows), np.empty(rows)
     resumed_s = None
     for index, key in enumerate(finishing):
         if resume and index == rows // 2:
@@ -123,9 +123,11 @@ def table_benchmark(rows: int, out: Path, seed: int = 0, make_table=ResultsTable
             if table.keys() != set(finishing[:index]):
                 raise RuntimeError("the resumed table lost rows or kept the torn one")
         row = synthetic_row(key, rng)
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         table.append(row)
+        # The CPU time as well: unlike the wall time, it does not count other processes'.
         seconds[index] = time.perf_counter() - start
+        cpu_seconds[index] = time.process_time() - cpu_start
     start = time.perf_counter()
     table.finish()
     finish_s = time.perf_counter() - start
@@ -133,26 +135,33 @@ def table_benchmark(rows: int, out: Path, seed: int = 0, make_table=ResultsTable
     if list(zip(compacted["scenario"], compacted["variant"], compacted["sample"],
                 strict=True)) != keys:
         raise RuntimeError("the compacted table is not every row in the study's order")
-    return {"rows": rows, "append_s": seconds, "append_total_s": float(seconds.sum()),
+    return {"rows": rows, "append_s": seconds, "append_cpu_s": cpu_seconds,
+            "append_total_s": float(seconds.sum()),
             "resume_s": resumed_s, "finish_s": finish_s,
             "parquet_bytes": (out / "results.parquet").stat().st_size}
 
 
 def print_table_benchmark(result: dict) -> None:
-    seconds = result["append_s"]
-    blocks = [seconds[i:i + 1000] for i in range(0, seconds.size, 1000)]
-    print(f"results table: {result['rows']} rows, per thousand rows the median / p99 / total "
-          "of an append:")
-    for number, block in enumerate(blocks, start=1):
-        print(f"  rows {1000 * (number - 1) + 1:>6}-{1000 * (number - 1) + block.size:<6} "
-              f"median {1e6 * np.median(block):7.1f} us  p99 {1e6 * np.percentile(block, 99):8.1f}"
-              f" us  total {1e3 * block.sum():8.1f} ms")
-    medians = [np.median(block) for block in blocks]
+    def blocks(seconds):
+        return [seconds[i:i + 1000] for i in range(0, seconds.size, 1000)]
+
+    print(f"results table: {result['rows']} rows, per thousand rows an append's wall time "
+          "(median / p99 / total) and CPU time (median):")
+    walls, cpus = blocks(result["append_s"]), blocks(result["append_cpu_s"])
+    for number, (wall, cpu) in enumerate(zip(walls, cpus, strict=True), start=1):
+        print(f"  rows {1000 * (number - 1) + 1:>6}-{1000 * (number - 1) + wall.size:<6} "
+              f"median {1e6 * np.median(wall):7.1f} us  p99 {1e6 * np.percentile(wall, 99):8.1f}"
+              f" us  total {1e3 * wall.sum():8.1f} ms  cpu {1e6 * np.median(cpu):7.1f} us")
+    wall_medians = [np.median(block) for block in walls]
+    cpu_medians = [np.median(block) for block in cpus]
     resume = (f", resume halfway (torn append cut off, CSV rewritten) {result['resume_s']:.2f} s"
               if result["resume_s"] is not None else "")
-    print(f"appends {result['append_total_s']:.2f} s in all (median of the last thousand "
-          f"{medians[-1] / medians[0]:.2f}x the first's){resume}, compaction at the end "
-          f"{result['finish_s']:.2f} s; total "
+    print(f"the last thousand's median against the first's: wall "
+          f"{wall_medians[-1] / wall_medians[0]:.2f}x, CPU {cpu_medians[-1] / cpu_medians[0]:.2f}x"
+          f"; the slowest thousand's CPU median {max(cpu_medians) / cpu_medians[0]:.2f}x")
+    print(f"appends {result['append_total_s']:.2f} s in all{resume}, compaction at the end "
+          f"{result['finish_s']:.2f} s; appends and compaction "
+          f"{result['append_total_s'] + result['finish_s']:.2f} s, with the resume "
           f"{result['append_total_s'] + result['finish_s'] + (result['resume_s'] or 0):.2f} s")
 
 
@@ -205,11 +214,10 @@ def overhead(study, workers: int, out: Path) -> dict:
     sim_s = ok["sim_wall_s"].to_numpy()
     solves_s = (ok["solves"] * ok["solve_ms_mean"] / 1e3).to_numpy()
     # A worker's first run is its lowest sample of the first variant (runs are submitted in
-    # the table's order and each worker takes the next): against the median of the other runs
-    # of that variant (variants differ in their simulation's cost).
+    # the table's order and each worker takes the next). Its overhead (outside the simulation,
+    # whose cost differs from sample to sample) against the others'.
     first = ok.groupby("worker", sort=False).head(1).index
-    others = ok.drop(index=first)
-    others = others[others["variant"] == ok.loc[first[0], "variant"]]
+    outside_s = ok["sample_wall_s"] - ok["sim_wall_s"]
     # Between two tasks on one worker: the time from one's end to the next one's start.
     computes = {}
     for task in stream.data:
@@ -224,10 +232,7 @@ def overhead(study, workers: int, out: Path) -> dict:
         "task_s": float(np.median(task_s)), "sim_s": float(np.median(sim_s)),
         "solves_s": float(np.median(solves_s)),
         "task_overhead_s": float(np.median(task_s - sim_s)),
-        "first_run_extra_s": float(np.median(ok.loc[first, "sample_wall_s"])
-                                   - np.median(others["sample_wall_s"])),
-        "first_run_sim_extra_s": float(np.median(ok.loc[first, "sim_wall_s"])
-                                       - np.median(others["sim_wall_s"])),
+        "first_run_overhead_s": float(np.median(outside_s[first])),
         "specs_per_run_s": sum(calls["run_specs"]) / runs,
         "store_run_s": float(np.median(calls["store_run"])),
         "append_s": float(np.median(calls["append"])),
@@ -253,8 +258,8 @@ def print_overhead(r: dict) -> None:
         ("    of which solves", r["solves_s"]),
         ("  task overhead (task - sim: scenario, diagram, metrics, YAML)",
          r["task_overhead_s"]),
-        ("a worker's first run, extra wall (numba load, first use)", r["first_run_extra_s"]),
-        ("  of which in its simulation", r["first_run_sim_extra_s"]),
+        ("a worker's first run: its task overhead (numba load, first use)",
+         r["first_run_overhead_s"]),
         ("client: building the run's spec", r["specs_per_run_s"]),
         ("client: storing trace + scenario file", r["store_run_s"]),
         ("client: appending the row (median)", r["append_s"]),
@@ -313,10 +318,11 @@ def main(argv=None) -> int:
     if args.table_rows is not None:
         result = table_benchmark(args.table_rows, Path(args.out) / "table")
         print_table_benchmark(result)
-        summary = {k: v for k, v in result.items() if k != "append_s"}
-        summary["append_us_median_per_thousand"] = [
-            1e6 * float(np.median(result["append_s"][i:i + 1000]))
-            for i in range(0, args.table_rows, 1000)]
+        summary = {k: v for k, v in result.items() if k not in ("append_s", "append_cpu_s")}
+        for name in ("append_s", "append_cpu_s"):
+            summary[name.replace("_s", "_us") + "_median_per_thousand"] = [
+                1e6 * float(np.median(result[name][i:i + 1000]))
+                for i in range(0, args.table_rows, 1000)]
         (Path(args.out) / "table_bench.json").write_text(json.dumps(summary, indent=2) + "\n")
         return 0
     study = load_study(study_path(args.study), samples=args.samples)
