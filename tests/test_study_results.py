@@ -359,6 +359,24 @@ def test_a_resume_after_a_torn_append_keeps_every_complete_row(tmp_path):
     _assert_csv_is(folder / "results.csv", expected)
 
 
+def test_a_resumed_table_writes_the_same_files_as_one_never_interrupted(tmp_path):
+    rows = _rows_of_every_kind()
+    for folder, stop in (("straight", len(rows)), ("resumed", 9)):
+        (tmp_path / folder).mkdir()
+        table = study_results.ResultsTable(tmp_path / folder, _by_variant_then_last_sample_first)
+        for row in rows[:stop]:
+            table.append(dict(row))
+        table.close()
+        # A resume writes the CSV anew (the rows so far), then appends to it.
+        table = study_results.ResultsTable(tmp_path / folder, _by_variant_then_last_sample_first)
+        for row in rows[stop:]:
+            table.append(dict(row))
+        table.finish()
+    for name in ("results.csv", "results.parquet"):
+        assert ((tmp_path / "resumed" / name).read_bytes()
+                == (tmp_path / "straight" / name).read_bytes()), name
+
+
 def test_a_crash_between_compaction_and_removing_the_pending_rows_keeps_one_row_a_run(
         tmp_path):
     rows = _rows_of_every_kind(12)

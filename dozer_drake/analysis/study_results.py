@@ -81,8 +81,8 @@ class ResultsTable:
             for values in zip(*(frame[name].tolist() for name in frame.columns), strict=True):
                 self._add(dict(zip(names, values, strict=True)))
         if self.pending.is_file():
-            for row in _read_pending(self.pending):
-                self._add({self._name(name): value for name, value in row.items()})
+            for row in _read_pending(self.pending):  # their names shared already
+                self._add(row)
         if self._rows:
             self._write_csv()
 
@@ -195,8 +195,33 @@ class ResultsTable:
     def _write_csv(self) -> None:
         """Writes the CSV whole (through a temporary file): its header and every row,
         sorted."""
-        self._write_csv_lines([(_row_key(row), self._encode(row)[1])
-                               for row in self._sorted_rows()], self._write_csv_line)
+        def write(stream, key, row):
+            data = self._csv_line(row)
+            stream.write(data)
+            self._csv_spans[key] = (self._csv_size, self._csv_size + len(data))
+            self._csv_size += len(data)
+
+        self._write_csv_lines([(_row_key(row), row) for row in self._sorted_rows()], write)
+
+    def _csv_line(self, row: dict) -> bytes:
+        """The row's CSV line, as `append` writes it (`_encode`'s cells), made without its JSON
+        text: rewriting a large table is a loop over this."""
+        cells, float_text = [], float.__repr__
+        for name in self._columns:
+            value = row.get(name)
+            kind = type(value)
+            if kind is float:
+                text = float_text(value)
+                cells.append("" if text == "nan" else text)
+            elif kind is str:
+                cells.append(_csv_text(value))
+            elif value is None:
+                cells.append("")
+            elif kind is int:
+                cells.append(int.__repr__(value))
+            else:  # a boolean, or a numpy scalar
+                cells.append(self._encode({name: value})[1][name])
+        return (",".join(cells) + "\n").encode()
 
     def _sort_csv(self, keys: list[tuple]) -> None:
         """The CSV's lines put in the order of `keys`: the bytes moved, not written anew."""
@@ -256,8 +281,15 @@ def _read_pending(path: Path) -> list[dict]:
     if end < len(data):  # a crash in the middle of an append
         with open(path, "r+b") as stream:
             stream.truncate(end)
-    rows = []
-    for number, line in enumerate(data[:end].split(b"\n")[:-1], start=1):
+    lines = data[:end].split(b"\n")[:-1]
+    try:
+        # As one document: json shares each key's string among all the rows it reads.
+        rows = json.loads(b"[" + b",".join(lines) + b"]")
+    except ValueError:
+        rows = None
+    if rows is not None and all(isinstance(row, dict) for row in rows):
+        return rows
+    for number, line in enumerate(lines, start=1):  # which line is not a row
         try:
             row = json.loads(line)
         except ValueError as error:
@@ -265,8 +297,7 @@ def _read_pending(path: Path) -> list[dict]:
         if not isinstance(row, dict):
             raise ValueError(f"{path}: line {number} is not a row of the results table "
                              f"({row}): remove that line to rerun its run")
-        rows.append(row)
-    return rows
+    raise ValueError(f"{path} is not a results table's pending rows")
 
 
 def _replace(path: Path, write: Callable[[Path], None]) -> None:
