@@ -162,9 +162,12 @@ def warm_up(texts: dict[str, str], bases: list[str]) -> None:
     """Holds the base scenarios (digest -> YAML) and runs each of `bases` briefly
     (WARM_UP_DURATION_S), so that a worker's first run of the study does not load what every
     run needs (the compiled model's kernels from numba's cache, the controller's first-use
-    set-up). A failed warm-up run is logged: the study's own runs record their errors."""
+    set-up). A failed warm-up run is logged: the study's own runs record their errors. A
+    base this process holds already has had its warm-up (the plugin registered again, e.g.
+    by a resumed study on the same cluster)."""
+    cold = [base for base in bases if base not in _BASE_TEXTS]
     hold_bases(texts)
-    for base in bases:
+    for base in cold:
         spec = RunSpec("warm-up", "", Sample(-1, 0, {}), base,
                        {"duration_s": WARM_UP_DURATION_S})
         row = run_sample(spec)["row"]
