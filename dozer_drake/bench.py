@@ -5,7 +5,7 @@
     python -m dozer_drake.bench --scaling [--scaling-configs CONFIG ...]
                                 [--scaling-figure FILE] [--json FILE]
 
-Each configuration runs the whole closed-loop scenario (`outputs.resolve_scenario` and
+Each configuration runs the whole closed-loop scenario (`loading.load_scenario` and
 `simulation.simulate`) with the NMPC solving through it (every one through NmpcController and
 `ocp.solve_ocp`: the same warm starts, joint-range logic and fallback):
 
@@ -38,8 +38,8 @@ max, in ms, each solve's set-up and preconditioner included: the time from the m
 the command), the preparation phase's median and p99 (`prep ms`, drake-rti only: run after the
 command, it delays none), the mean solver effort per solve (SolveRecord.cost_evaluations:
 prediction-model rollouts for the Drake configurations, the solver's iterations for the
-peers), the deadline misses (solves that returned later than Nmpc.deadline_ms), the share of
-the solve time spent in those rollouts
+peers), the deadline misses (solves that returned later than nmpc.timing.deadline_ms), the
+share of the solve time spent in those rollouts
 (`model_time_share`, from SolveRecord.model_ms: the rest is SNOPT or IPOPT, Drake's
 MathematicalProgram and the Python callbacks), and the fallbacks (failed solves); from the run:
 the simulation wall time and real-time factor (simulated s per wall s, build excluded;
@@ -64,7 +64,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import cProfile
-import dataclasses
 import json
 import logging
 import math
@@ -79,28 +78,28 @@ from pathlib import Path
 
 import numpy as np
 
+from dozer_drake.control import backends
+
+NUMBA = {"nmpc.model.backend": "numba"}
 OURS = {
-    "drake-snopt": {"solver": "snopt", "model_backend": "numba"},
-    "drake-ipopt": {"solver": "ipopt", "model_backend": "numba"},
-    "drake-rti": {"solver": "rti", "model_backend": "numba"},
-    "drake-sqp-gn": {"solver": "rti", "model_backend": "numba", "rti_preparation": False,
-                     "rti_iterations": 5},
-    "drake-snopt-numpy": {"solver": "snopt", "model_backend": "numpy"},
+    "drake-snopt": {"solver": "snopt", **NUMBA},
+    "drake-ipopt": {"solver": "ipopt", **NUMBA},
+    "drake-rti": {"solver": "rti", **NUMBA},
+    "drake-sqp-gn": {"solver": "rti", **NUMBA, "nmpc.solver.preparation": False,
+                     "nmpc.solver.iterations": 5},
+    "drake-snopt-numpy": {"solver": "snopt", "nmpc.model.backend": "numpy"},
 }
-"""This project's configurations: the Nmpc fields each one sets."""
+"""This project's configurations: the solver (a short name, control.backends.SOLVERS) and the
+scenario fields each one sets."""
 PEERS = {
-    **{name: {"solver": name, "model_backend": "numba"}
-       for name in ("casadi-ipopt", "casadi-ipopt-mx", "casadi-sqp-gn", "casadi-sqp-gn-jit")},
     # acados states the joint range in every solve: our "always" mode of the same OCP.
-    **{name: {"solver": name, "model_backend": "numba", "joint_range_constraint": "always"}
-       for name in ("acados-rti", "acados-sqp")},
-}
-"""The peers on the identical OCP (control.casadi_backend, control.acados_backend)."""
+    name: {"solver": name, **NUMBA, **({"nmpc.problem.joint_range_constraint": "always"}
+                                       if backends.family(name) == "acados" else {})}
+    for name in backends.SOLVERS if backends.family(name) in backends.EXTRAS}
+"""The peers on the identical OCP (control.casadi_backend, control.acados_backend): every
+solver of an optional family."""
 CONFIGS = {**OURS, **PEERS}
-"""Benchmark configurations: the Nmpc fields each one sets."""
-EXTRAS = {"casadi": "casadi", "acados": "acados"}
-"""The optional package each peer family needs, by the configuration's prefix (its extra has
-the same name)."""
+"""Benchmark configurations: the solver and the scenario fields each one sets."""
 ACADOS_PAIRS = (("drake-rti", "acados-rti"), ("drake-snopt", "acados-sqp"),
                 ("drake-sqp-gn", "acados-sqp"))
 """Ours against acados, like against like: real-time iteration against RTI, full solves
@@ -125,16 +124,9 @@ STAT_KEYS = ("solves", "solve_ms_median", "solve_ms_p95", "solve_ms_p99", "solve
 
 
 def missing_extra(config: str) -> str | None:
-    """The extra a configuration needs and this environment lacks (None: it can run). The
-    acados peers need CasADi too (their model is the CasADi step function)."""
-    family = config.split("-")[0]
-    needed = {"casadi": ("casadi",), "acados": ("casadi", "acados")}.get(family, ())
-    for module in needed:
-        try:
-            __import__(module)
-        except ImportError:
-            return EXTRAS[family]
-    return None
+    """The extra a configuration's solver needs and this environment lacks (None: it can run;
+    control.backends.missing_extra)."""
+    return backends.missing_extra(CONFIGS[config]["solver"])
 
 
 def _version(package: str) -> str | None:
@@ -165,16 +157,20 @@ def machine_info() -> dict:
 
 
 def configured_scenario(name: str, config: str, nmpc_fields: dict | None = None):
-    """The scenario `name` (shipped name or YAML path) with the configuration's NMPC settings
-    (and `nmpc_fields` on top: the scaling study's horizons and substeps)."""
-    from dozer_drake.analysis.outputs import resolve_scenario
+    """The scenario `name` (shipped name or YAML path) with the configuration's solver
+    (`loading.with_solver`: the scenario's own settings of that solver, else its defaults)
+    and fields, and `nmpc_fields` on top (paths below nmpc: the scaling study's horizons and
+    substeps)."""
+    from dozer_drake.loading import load_scenario, with_overrides, with_solver
 
-    scenario = resolve_scenario(name)
+    scenario = load_scenario(name)
     if scenario.controller != "nmpc":
         raise ValueError(f"scenario {scenario.name!r} uses controller {scenario.controller!r}: "
                          "the benchmark needs an NMPC scenario")
-    nmpc = dataclasses.replace(scenario.nmpc, **CONFIGS[config], **(nmpc_fields or {}))
-    return dataclasses.replace(scenario, nmpc=nmpc)
+    fields = dict(CONFIGS[config])
+    solver = fields.pop("solver")
+    fields.update({f"nmpc.{path}": value for path, value in (nmpc_fields or {}).items()})
+    return with_overrides(with_solver(scenario, solver), fields)
 
 
 def run_statistics(result, setup_s: float) -> dict:
@@ -256,7 +252,7 @@ def solver_floor(solves: int = 300, control_horizon: int = 5) -> dict:
     from pydrake.solvers import MathematicalProgram, SnoptSolver
 
     from dozer_drake.control.drake_backend import make_solver
-    from dozer_drake.scenario import Nmpc
+    from dozer_drake.nmpc_settings import Snopt, TimingSettings
 
     target = np.random.default_rng(0).uniform(-0.3, 0.3, control_horizon)
     evaluations = [0]
@@ -273,7 +269,7 @@ def solver_floor(solves: int = 300, control_horizon: int = 5) -> dict:
     prog.AddLinearConstraint(np.eye(control_horizon), -np.ones(control_horizon),
                              np.ones(control_horizon), z)
     prog.AddCost(cost, vars=z)
-    solver, options = make_solver(Nmpc(solver="snopt"))
+    solver, options = make_solver(Snopt(), TimingSettings())
     batch_medians, counts = [], []
     for _ in range(5):  # a floor: the best of 5 batch medians (the machine's speed drifts)
         times = []
@@ -515,13 +511,15 @@ def runnable(configs: Sequence[str], stream=sys.stderr) -> list[str]:
 
 
 def scaling_fields(horizon: int, substeps: int, base) -> dict:
-    """The Nmpc fields of one point of the scaling study: Np = horizon, Nc = Np / 2, the RK4
-    substeps, and q_growth set so that the error weights span the same ratio
-    (q_growth^(Np-2) between k = Np-1 and k = 1) as the scenario's at its own Np: 2^(k-1)
-    over 40 samples would reach 2^38 and make the problem numerically meaningless."""
-    spread = base.q_growth ** (base.prediction_horizon - 2)
-    return {"prediction_horizon": horizon, "control_horizon": max(1, horizon // 2),
-            "substeps": substeps, "q_growth": float(spread ** (1.0 / (horizon - 2)))}
+    """The NMPC fields (paths below nmpc) of one point of the scaling study: Np = horizon,
+    Nc = Np / 2, the RK4 substeps, and q_growth set so that the error weights span the same
+    ratio (q_growth^(Np-2) between k = Np-1 and k = 1) as the scenario's at its own Np
+    (`base`: its nmpc_settings.Nmpc): 2^(k-1) over 40 samples would reach 2^38 and make the
+    problem numerically meaningless."""
+    spread = base.problem.q_growth ** (base.problem.prediction_horizon - 2)
+    return {"problem.prediction_horizon": horizon,
+            "problem.control_horizon": max(1, horizon // 2), "model.substeps": substeps,
+            "problem.q_growth": float(spread ** (1.0 / (horizon - 2)))}
 
 
 def scaling(scenario: str, configs: Sequence[str], horizons=(10, 20, 40),
@@ -531,23 +529,24 @@ def scaling(scenario: str, configs: Sequence[str], horizons=(10, 20, 40),
     per configuration and point, without a deadline: rows with the point, median, p99, max and
     the tracking."""
     base = configured_scenario(scenario, configs[0]).nmpc
-    points = [("horizon", h, base.substeps) for h in horizons]
-    points += [("substeps", base.prediction_horizon, n) for n in substeps]
+    points = [("horizon", h, base.model.substeps) for h in horizons]
+    points += [("substeps", base.problem.prediction_horizon, n) for n in substeps]
     rows = []
     for study, horizon, steps in points:
         fields = scaling_fields(horizon, steps, base)
         if study == "substeps":
-            fields = {"substeps": steps}
+            fields = {"model.substeps": steps}
         # What a solve costs, not where the deadline cut it: at Np = 40 SNOPT's solves reach
         # the default 20 ms deadline, and a capped median says nothing about the growth.
-        fields["deadline_ms"] = math.inf
+        fields["timing.deadline_ms"] = math.inf
         for config in configs:
             with _drake_warnings_once():
                 stats, _ = run_once(scenario, config, fields)
             row = {"scenario": _label(scenario), "config": config, "study": study,
-                   "prediction_horizon": fields.get("prediction_horizon",
-                                                    base.prediction_horizon),
-                   "control_horizon": fields.get("control_horizon", base.control_horizon),
+                   "prediction_horizon": fields.get("problem.prediction_horizon",
+                                                    base.problem.prediction_horizon),
+                   "control_horizon": fields.get("problem.control_horizon",
+                                                 base.problem.control_horizon),
                    "substeps": steps, **{key: stats[key] for key in (
                        "solve_ms_median", "solve_ms_p99", "solve_ms_max", "failures",
                        "world_error_max_m", "setup_s", "preparation_ms_median")}}

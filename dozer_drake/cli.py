@@ -5,10 +5,13 @@
     dozer-drake render SCENARIO_OR_FILE [--out DIR] [--with-loggers]
     dozer-drake sweep STUDY_OR_FILE [--out DIR] [--scheduler ADDRESS] [--workers N]
                       [--samples N] [--seed S]
+    dozer-drake compare [--scenarios SCENARIO ...] [--out DIR]
+    dozer-drake bench [--scenarios SCENARIO ...] [--configs CONFIG ...] [--repeats N] ...
     dozer-drake --version
 
 Each subcommand is one `_add_<name>` function that declares its arguments and the function that
-runs it, so further subcommands (compare, bench) slot in beside `run`.
+runs it (`run` and `render` here; `bench`, `compare` and `sweep` from their modules).
+Scenarios are loaded by `dozer_drake.loading` (a shipped name or a YAML path).
 """
 
 from __future__ import annotations
@@ -19,20 +22,21 @@ import time
 from collections.abc import Sequence
 from importlib import metadata
 
-from dozer_drake.analysis.outputs import prepare_scenario, run_to_folder, shipped_scenario_names
-from dozer_drake.control.backends import SOLVERS
+from dozer_drake.analysis.outputs import run_to_folder
+from dozer_drake.control.backends import SOLVERS, solver_name
 from dozer_drake.errors import ConfigurationError, UsageError
+from dozer_drake.loading import load_scenario, shipped_names
 from dozer_drake.overrides import parse_assignment
 
 
 def _run(args: argparse.Namespace) -> int:
     try:
         overrides = dict(parse_assignment(text) for text in args.set)
-        scenario = prepare_scenario(args.scenario, args.solver, overrides)
+        scenario = load_scenario(args.scenario, overrides=overrides, solver=args.solver)
     except (ValueError, FileNotFoundError) as error:
         raise UsageError(error) from error
     out = args.out or f"out/{scenario.name}"
-    controller = (f"NMPC, {scenario.nmpc.solver}" if scenario.controller == "nmpc"
+    controller = (f"NMPC, {solver_name(scenario.nmpc.solver)}" if scenario.controller == "nmpc"
                   else "PD test law")
     print(f"dozer-drake: {scenario.name} ({controller}), {scenario.duration_s:g} s -> {out}/",
           flush=True)
@@ -67,7 +71,7 @@ def _add_scenario_and_out(parser: argparse.ArgumentParser) -> None:
     """The arguments every scenario subcommand takes: the scenario and the output folder."""
     parser.add_argument("scenario", metavar="SCENARIO_OR_FILE",
                         help="a scenario YAML file, or a shipped scenario: "
-                             + ", ".join(shipped_scenario_names()))
+                             + ", ".join(shipped_names("scenario")))
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="output folder (default: out/<scenario name>)")
 
@@ -80,10 +84,12 @@ def _add_run(subparsers) -> None:
                     "with --meshcat, meshcat.html into the output folder.")
     _add_scenario_and_out(parser)
     parser.add_argument("--solver", choices=SOLVERS, default=None,
-                        help="override the scenario's nmpc.solver (NMPC scenarios only)")
+                        help="the NMPC's solver by its short name, with that solver's defaults "
+                             "unless the scenario already uses it (NMPC scenarios only); --set "
+                             "nmpc.solver.FIELD=VALUE then sets its fields")
     parser.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
                         help="override any scenario field by its dotted path, validated like "
-                             "the file (repeatable), e.g. --set nmpc.q_weight=20 --set "
+                             "the file (repeatable), e.g. --set nmpc.problem.q_weight=20 --set "
                              "body_motion.speed_m_s=1.5")
     parser.add_argument("--meshcat", action="store_true",
                         help="show the run in Meshcat (its URL is printed) and record it into "
@@ -104,7 +110,7 @@ def _render(args: argparse.Namespace) -> int:
     from dozer_drake.diagram import build_diagram
 
     try:
-        scenario = prepare_scenario(args.scenario)
+        scenario = load_scenario(args.scenario)
     except (ValueError, FileNotFoundError) as error:
         raise UsageError(error) from error
     try:

@@ -19,7 +19,7 @@ import numpy as np
 
 from dozer_drake.errors import UsageError
 from dozer_drake.analysis.metrics import compute_metrics
-from dozer_drake.analysis.outputs import resolve_scenario
+from dozer_drake.loading import load_scenario
 from dozer_drake.scenario import Scenario, dump_scenario, validate_tree
 from dozer_drake.simulation import simulate
 
@@ -34,9 +34,9 @@ def variant_scenario(base: Scenario, variant: str) -> Scenario:
     scenario = copy.deepcopy(base)
     if variant in ("estimator", "estimator+terrain"):
         scenario.estimator.enabled = True
-        scenario.nmpc.use_body_pitch = True
+        scenario.nmpc.model.use_body_pitch = True
     if variant in ("terrain-preview", "estimator+terrain"):
-        scenario.nmpc.previewer = "terrain"
+        scenario.nmpc.previewer.kind = "terrain"
     if variant not in ("paper", "estimator", "terrain-preview", "estimator+terrain"):
         raise ValueError(f"variant {variant!r}: accepted paper, estimator, terrain-preview, "
                          "estimator+terrain")
@@ -47,8 +47,8 @@ def paper_scenario(base: Scenario) -> Scenario:
     """The shipped scenario forced to the paper's configuration."""
     scenario = copy.deepcopy(base)
     scenario.estimator.enabled = False
-    scenario.nmpc.use_body_pitch = False
-    scenario.nmpc.previewer = "paper"
+    scenario.nmpc.model.use_body_pitch = False
+    scenario.nmpc.previewer.kind = "paper"
     return validate_tree(scenario)
 
 
@@ -62,7 +62,7 @@ def run_comparison(names: list[str], out: Path, progress: bool = True) -> list[d
     out.mkdir(parents=True, exist_ok=True)
     rows, errors = [], {}
     for name in names:
-        base = paper_scenario(resolve_scenario(name))
+        base = paper_scenario(load_scenario(name))
         for variant in variants_for(base):
             scenario = variant_scenario(base, variant)
             if progress:
@@ -139,7 +139,7 @@ def add_subcommand(subparsers) -> None:
 def _main(args) -> int:
     for name in args.scenarios:
         try:
-            scenario = resolve_scenario(name)
+            scenario = load_scenario(name)
         except (ValueError, FileNotFoundError) as error:
             raise UsageError(str(error)) from error
         if scenario.controller != "nmpc":

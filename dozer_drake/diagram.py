@@ -16,6 +16,9 @@ from pydrake.systems.primitives import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
+from dozer_drake.build.scenario_physics import (body_path, check_physics, controller_params,
+                                                desired_elevation, initial_conditions,
+                                                original_ground)
 from dozer_drake.model import physics
 from dozer_drake.scenario import EdgeLoad, Scenario, TestLaw
 from dozer_drake.systems.body_motion import BodyMotionSource
@@ -96,13 +99,12 @@ def _selector(rows: list[int], size: int) -> np.ndarray:
 def body_motion_source(scenario: Scenario) -> BodyMotionSource | TerrainBodyMotion:
     """The body-motion system: knots (BodyMotionSource) or the cut ground (TerrainBodyMotion)."""
     motion = scenario.body_motion
-    terrain = motion.terrain
-    if terrain.enabled:
-        grid, heights = terrain.original_ground()
-        return TerrainBodyMotion(grid, heights, terrain.track_length_m, motion.speed_m_s,
-                                 motion.x_m[0], 2 * np.pi * terrain.undercarriage_frequency_hz,
-                                 terrain.undercarriage_damping)
-    return BodyMotionSource(motion.path())
+    if motion.terrain.enabled:
+        grid, heights = original_ground(scenario)
+        tracks = scenario.plant.undercarriage
+        return TerrainBodyMotion(grid, heights, tracks.track_length_m, motion.speed_m_s,
+                                 motion.x_m[0], 2 * np.pi * tracks.frequency_hz, tracks.damping)
+    return BodyMotionSource(body_path(motion))
 
 
 def edge_load_trajectory(load: EdgeLoad, duration_s: float) -> PiecewisePolynomial:
@@ -130,7 +132,9 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     """Builds the dozer diagram: body-motion source, plant with prescribed body motion, valve,
     cylinder hydraulics, edge load, the controller (the NMPC with its previewer, or the PD test
     law) and loggers of every signal in `logged_outputs(scenario)`. With a Meshcat, a
-    MeshcatVisualizer shows it live."""
+    MeshcatVisualizer shows it live. The scenario's physics is checked first
+    (`build.scenario_physics.check_physics`), as for a loaded one."""
+    check_physics(scenario)
     params = scenario.plant
     builder = DiagramBuilder()
     plant, scene_graph = add_dozer_plant(builder, arm=params.arm)
@@ -165,7 +169,7 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     builder.Connect(hydraulics.GetOutputPort("joint_torque"),
                     torque_to_generalized.get_input_port())
     if scenario.soil.enabled:
-        edge_load = add("edge_load", SoilCuttingLoad(scenario.soil))
+        edge_load = add("edge_load", SoilCuttingLoad(scenario.soil, scenario.ground))
         builder.Connect(edge_sensor.GetOutputPort("edge_position"),
                         edge_load.GetInputPort("edge_position"))
         builder.Connect(body_motion.GetOutputPort("velocity"),
@@ -212,7 +216,7 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
         # One sample per solve: the record logged at t_k is that of the solve at t_{k-1} (a
         # publish sees the state held before that instant's update).
         LogVectorOutput(controller.GetOutputPort("solve_record"), builder,
-                        scenario.nmpc.sample_time_s).set_name(SOLVE_LOG)
+                        scenario.nmpc.timing.sample_time_s).set_name(SOLVE_LOG)
 
     if meshcat is not None:
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat).set_name("meshcat_visualizer")
@@ -272,7 +276,7 @@ def _add_command_path(builder: DiagramBuilder, scenario: Scenario, controller, v
     dead_time = scenario.delays.valve_dead_time_s
     if dead_time > 0:
         hold = builder.AddNamedSystem("valve_dead_time", ZeroOrderHold(
-            scenario.nmpc.sample_time_s, 1, dead_time))
+            scenario.nmpc.timing.sample_time_s, 1, dead_time))
         builder.Connect(command, hold.get_input_port())
         command = hold.get_output_port()
     builder.Connect(command, valve.GetInputPort("command"))
@@ -302,21 +306,21 @@ def _spool_port(builder: DiagramBuilder, scenario: Scenario, model, measured, ap
 def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, measured: dict, valve):
     """The paper's controller (Fig. 4): previewer -> NMPC, fed the measured state (eq. 14)."""
     settings = scenario.nmpc
-    model = scenario.model_params()
+    ts, horizon = settings.timing.sample_time_s, settings.problem.prediction_horizon
+    model = controller_params(scenario)
     delays = scenario.delays
     compensated = ((scenario.measurement_age_s(), delays.valve_dead_time_s)
                    if delays.compensate else (0.0, 0.0))
-    reference = scenario.reference
-    desired = reference.desired_elevation()
-    if settings.previewer == "terrain":
+    desired = desired_elevation(scenario.reference)
+    preview = settings.previewer
+    if preview.kind == "terrain":
         previewer = builder.AddNamedSystem("previewer", TerrainPreviewer(
-            model.arm, desired, settings.sample_time_s, settings.prediction_horizon,
-            settings.ik_iterations, body_motion, *compensated))
+            model.arm, desired, ts, horizon, preview.ik_iterations, body_motion.grid,
+            model.undercarriage, *compensated))
         builder.Connect(body_motion.GetOutputPort("ground"), previewer.GetInputPort("ground"))
     else:
         previewer = builder.AddNamedSystem("previewer", ReferencePreviewer(
-            model.arm, desired, settings.sample_time_s, settings.prediction_horizon,
-            settings.ik_iterations, *compensated))
+            model.arm, desired, ts, horizon, preview.ik_iterations, *compensated))
     joint_range = physics.joint_range(model.arm, model.cylinder)
     controller = builder.AddNamedSystem("controller",
                                         NmpcController(model, settings, joint_range))
@@ -332,7 +336,7 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, measured
     consumers = [controller]
     if scenario.delays.compensate:
         compensator = builder.AddNamedSystem("delay_compensator", DelayCompensator(
-            controller.model, settings.sample_time_s, scenario.measurement_age_s(),
+            controller.model, ts, scenario.measurement_age_s(),
             scenario.delays.valve_dead_time_s))
         builder.Connect(state.get_output_port(), compensator.GetInputPort("measured_state"))
         builder.Connect(controller.GetOutputPort("command"), compensator.GetInputPort("command"))
@@ -341,7 +345,7 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, measured
     else:
         builder.Connect(state.get_output_port(), controller.GetInputPort("state"))
     builder.Connect(previewer.GetOutputPort("preview"), controller.GetInputPort("reference"))
-    if settings.use_body_pitch:
+    if settings.model.use_body_pitch:
         pitch = builder.AddNamedSystem("body_pitch", MatrixGain(_selector([2], 3)))
         builder.Connect(measured["body_pose"], pitch.get_input_port())
         for consumer in consumers:
@@ -349,7 +353,7 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, measured
     if scenario.estimator.enabled:
         observer = builder.AddNamedSystem("load_observer", LoadObserver(
             model, scenario.estimator.bandwidth_rad_s,
-            model_uses_body_pitch=settings.use_body_pitch))
+            model_uses_body_pitch=settings.model.use_body_pitch))
         builder.Connect(measured["joint"], observer.GetInputPort("joint_state"))
         builder.Connect(measured["pressures"], observer.GetInputPort("pressures"))
         builder.Connect(measured["body_pose"], observer.GetInputPort("body_pose"))
@@ -364,10 +368,10 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, body_motion, measured
 
 
 def set_initial_state(diagram: Diagram, context: Context, scenario: Scenario) -> None:
-    """The scenario's initial conditions (`Scenario.initial_conditions`) in the context: the body
-    on its pose and rates at t = 0, joint 1 at rest at its initial angle, the valve centred, and
-    chamber pressures that hold the blade still there."""
-    initial = scenario.initial_conditions()
+    """The scenario's initial conditions (`build.scenario_physics.initial_conditions`) in the
+    context: the body on its pose and rates at t = 0, joint 1 at rest at its initial angle, the
+    valve centred, and chamber pressures that hold the blade still there."""
+    initial = initial_conditions(scenario)
     plant = diagram.GetSubsystemByName("plant")
     body_q, arm_q = position_indices(plant)
     body_v, arm_v = velocity_indices(plant)

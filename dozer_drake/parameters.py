@@ -561,13 +561,64 @@ class SupplyParams:
 
 
 @dataclass
+class UndercarriageParams:
+    """The tracks riding on the ground (dozer_drake.model.ground, systems.terrain): their
+    contact length and the body's elevation and pitch mode on them."""
+
+    track_length_m: float = 3.0
+    """Track contact length (m), in [1, 6]: 2.6-3.2 m on a 20 t dozer; the body frame's origin
+    is at its middle."""
+    frequency_hz: float = 3.0
+    """Natural frequency of the body's elevation and pitch on its undercarriage and the soil,
+    in [0.5, 20] Hz: a crawler's pitch mode on firm soil is at 2-4 Hz."""
+    damping: float = 1.0
+    """Damping ratio of that mode, in [0.1, 3] (tracks on soil are heavily damped)."""
+
+    def __post_init__(self):
+        _require(1.0 <= self.track_length_m <= 6.0, "UndercarriageParams.track_length_m",
+                 "[1, 6] m", self.track_length_m)
+        _require(0.5 <= self.frequency_hz <= 20, "UndercarriageParams.frequency_hz",
+                 "[0.5, 20] Hz", self.frequency_hz)
+        _require(0.1 <= self.damping <= 3, "UndercarriageParams.damping", "[0.1, 3]",
+                 self.damping)
+
+
+@dataclass
+class SoilParams:
+    """The cutting-force law of dozer_drake.model.cutting: linear in the edge's depth below the
+    original ground (the scenario's `ground`), per metre of depth across the whole blade width.
+
+    The law is deliberately simple (no soil pile, no blade angle, no memory of what was cut): it
+    is a load that appears when the edge enters the ground and grows as it goes deeper, for
+    testing the controller and the load observer against a state-dependent disturbance.
+    """
+
+    vertical_n_per_m: float = 1.0e5
+    """k_vertical (N/m, >= 0): the edge is pulled down by k_vertical * depth. 1e5 N/m gives the
+    paper's 20 kN test load (Fig. 8) at 0.2 m depth, about the depth of the trench of its
+    scenario 2."""
+    horizontal_n_per_m: float = 4.0e5
+    """k_horizontal (N/m, >= 0): forward travel is resisted by k_horizontal * depth. 4e5 N/m
+    gives 80 kN at 0.2 m depth. A 20 t class dozer's maximum drawbar pull is about its weight
+    times a traction coefficient near 0.9 (about 180 kN on firm ground); in a moderate cut with
+    a moderate soil pile, roughly half of it goes to cutting at the edge and the rest to pushing
+    the pile ahead of the blade. 80 kN at 0.2 m is that half."""
+
+    def __post_init__(self):
+        _non_negative(self, "vertical_n_per_m", "horizontal_n_per_m")
+
+
+@dataclass
 class MachineParams:
-    """Everything physical about the machine: valve, cylinders, arm and blade."""
+    """Everything physical about the machine: valve, cylinders, arm and blade, supply and
+    undercarriage."""
 
     valve: ValveParams = field(default_factory=ValveParams)
     cylinder: CylinderParams = field(default_factory=CylinderParams)
     arm: ArmParams = field(default_factory=ArmParams)
     supply: SupplyParams = field(default_factory=SupplyParams)
+    undercarriage: UndercarriageParams = field(default_factory=UndercarriageParams)
+    """The tracks and their compliance on the ground (read with body_motion.terrain.enabled)."""
 
     def __post_init__(self):
         # Consistency of the lift geometry with the stroke: the joint range is where the piston
@@ -585,17 +636,8 @@ class MachineParams:
         _require(c.closed_length_m + c.stroke_m < longest, "CylinderParams.stroke_m",
                  f"closed_length_m + stroke_m < l11_m + l12_m = {longest:.3f} m (the geometry "
                  "cannot stretch the cylinder further)", c.stroke_m)
-        # The stroke must cover the working range (the cylinder is longest at the lowest angle).
-        from dozer_drake.model.physics import cylinder_length
-
-        lo, hi = a.working_range_rad
-        need_short, need_long = cylinder_length(a, hi), cylinder_length(a, lo)
-        _require(c.closed_length_m <= need_short and need_long <= c.closed_length_m + c.stroke_m,
-                 "CylinderParams.stroke_m",
-                 f"a stroke that reaches ArmParams.working_range_rad = {a.working_range_rad}: "
-                 f"the cylinder must span [{need_short:.3f}, {need_long:.3f}] m, it spans "
-                 f"[{c.closed_length_m:.3f}, {c.closed_length_m + c.stroke_m:.3f}] m",
-                 c.stroke_m)
+        # That the stroke covers the working range needs the lift geometry's cylinder length,
+        # a model function: dozer_drake.build.scenario_physics.check_machine checks it.
 
     def replace(self, **changes) -> "MachineParams":
         return dataclasses.replace(self, **changes)

@@ -13,6 +13,7 @@ import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
+from dozer_drake.build.scenario_physics import desired_elevation
 from dozer_drake.control.records import SolveLog
 from dozer_drake.diagram import SOLVE_LOG, build_diagram, logged_outputs, set_initial_state
 from dozer_drake.model import kinematics
@@ -51,8 +52,8 @@ class SimulationResult:
             edge = kinematics.edge_in_world(scenario.plant.arm, logs["body_pose"],
                                             logs["joint_reference"][:, 0])
             return edge[:, 1]
-        return scenario.reference.desired_elevation().at_edge(logs["time"],
-                                                               logs["edge_position"][:, 0])
+        return desired_elevation(scenario.reference).at_edge(logs["time"],
+                                                              logs["edge_position"][:, 0])
 
     @cached_property
     def world_error_m(self) -> np.ndarray:

@@ -1,8 +1,8 @@
 """Monte Carlo studies as typed data: which scenarios, which variants, which scenario fields are
 sampled from which distributions, how many samples, from which seed.
 
-A study is loaded with `yaml_load_typed` like a scenario, and checked whole before anything
-runs (`Study.check`): every dotted path against the Scenario schema (`overrides.field_type`,
+A study is loaded with `yaml_load_typed` like a scenario (`dozer_drake.loading.load_study`),
+and checked whole before anything runs (`Study.check`): every dotted path against the Scenario schema (`overrides.field_type`,
 with the closest valid key), every distribution's parameters, every choice's type against its
 field's. Errors are one line naming the field.
 
@@ -20,14 +20,11 @@ import math
 import re
 import typing
 from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
-import yaml
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed
 
-from dozer_drake.overrides import check_keys, field_type, field_value, schema_fields
+from dozer_drake.overrides import field_type, field_value, schema_fields
 from dozer_drake.scenario import Scenario
 
 Value = typing.Union[bool, int, float, str]
@@ -145,7 +142,7 @@ class Study:
     """Shipped scenario names or scenario YAML paths (relative to the study file's folder)."""
     variants: dict[str, dict[str, Value]] = field(default_factory=dict)
     """Name -> scenario fields it sets by dotted path, e.g. paper: {} and observer:
-    {estimator.enabled: true, nmpc.use_body_pitch: true}; none: one variant, "baseline",
+    {estimator.enabled: true, nmpc.model.use_body_pitch: true}; none: one variant, "baseline",
     that sets nothing (see `variant_overrides`)."""
     parameters: list[StudyParameter] = field(default_factory=list)
     """The sampled quantities, drawn in this order."""
@@ -246,57 +243,6 @@ def sample_overrides(study: Study, sample: Sample, base: Scenario) -> dict[str, 
     if study.sample_seed_path:
         values[study.sample_seed_path] = sample.seed
     return values
-
-
-def shipped_study_names() -> list[str]:
-    """Names of the studies shipped in dozer_drake/studies/ (file names without .yaml)."""
-    folder = resources.files("dozer_drake") / "studies"
-    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
-
-
-def study_path(name_or_path: str) -> Path:
-    """A study file's path: the path given, or the shipped study of that name."""
-    path = Path(name_or_path)
-    if path.exists() or len(path.parts) > 1 or path.suffix in (".yaml", ".yml"):
-        return path
-    shipped = Path(str(resources.files("dozer_drake") / "studies" / f"{name_or_path}.yaml"))
-    if not shipped.is_file():
-        raise ValueError(f"{name_or_path!r} is neither a study file nor a shipped study: "
-                         f"shipped are {', '.join(shipped_study_names())}")
-    return shipped
-
-
-def load_study(filename: str | Path | None = None, data: str | None = None,
-               samples: int | None = None, seed: int | None = None) -> Study:
-    """Loads and checks a study from a YAML file or string; `samples` and `seed` replace the
-    file's. Scenario paths in a file are taken relative to its folder."""
-    where = f"study file {str(filename)!r}" if filename is not None else "study data"
-    if filename is not None:
-        if not Path(filename).is_file():
-            raise FileNotFoundError(f"{where} does not exist")
-        data = Path(filename).read_text(encoding="utf-8")
-    try:
-        tree = yaml.safe_load(data)
-    except yaml.YAMLError as error:
-        raise ValueError(f"{where} is not valid YAML: {error}") from error
-    if not isinstance(tree, dict):
-        raise ValueError(f"{where} must be a mapping of fields (name: ..., scenarios: ...)")
-    try:
-        check_keys(Study, tree, top="the study's top level")
-        for i, item in enumerate(tree.get("parameters") or []):
-            check_keys(StudyParameter, item, f"parameters[{i}]")
-        study = yaml_load_typed(schema=Study, data=data)
-    except (ValueError, TypeError, RuntimeError) as error:
-        raise ValueError(f"{where}: {error}") from error
-    if samples is not None:
-        study.samples = samples
-    if seed is not None:
-        study.seed = seed
-    if filename is not None:
-        folder = Path(filename).parent
-        study.scenarios = [str(folder / s) if s.endswith((".yaml", ".yml"))
-                           and not Path(s).is_absolute() else s for s in study.scenarios]
-    return study.check()
 
 
 def dump_study(study: Study) -> str:

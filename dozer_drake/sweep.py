@@ -38,9 +38,9 @@ import yaml
 
 from dozer_drake.analysis import study_results
 from dozer_drake.errors import UsageError
-from dozer_drake.scenario import Scenario, dump_scenario, load_scenario
-from dozer_drake.study import (Sample, Study, draw_samples, dump_study, load_study,
-                               sample_overrides, shipped_study_names, study_path)
+from dozer_drake.loading import load_scenario, load_study, shipped_names
+from dozer_drake.scenario import Scenario, dump_scenario
+from dozer_drake.study import Sample, Study, draw_samples, dump_study, sample_overrides
 
 ALLOWED_FAILURES = 3
 """How often a run may lose its worker before it is recorded as failed (Dask's
@@ -182,13 +182,11 @@ def _file_label(name: str) -> str:
 def base_scenarios(study: Study) -> dict[tuple[str, str], Scenario]:
     """(scenario label, variant) -> the scenario with the study's overrides and the
     variant's, validated (a bad value stops the study here, before anything runs)."""
-    from dozer_drake.analysis.outputs import resolve_scenario
-
     bases = {}
     for entry in study.scenarios:
         for variant, assignments in study.variant_overrides().items():
             try:
-                scenario = resolve_scenario(entry, {**study.overrides, **assignments})
+                scenario = load_scenario(entry, overrides={**study.overrides, **assignments})
             except (ValueError, FileNotFoundError) as error:
                 raise UsageError(f"study {study.name!r}: scenario {entry!r}, variant "
                                  f"{variant!r}: {error}") from error
@@ -372,7 +370,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers {args.workers}: accepted an integer >= 1")
     try:
-        study = load_study(study_path(args.study), samples=args.samples, seed=args.seed)
+        study = load_study(args.study, samples=args.samples, seed=args.seed)
     except (ValueError, FileNotFoundError) as error:
         raise UsageError(error) from error
     out = Path(args.out or f"out/{study.name}")
@@ -400,7 +398,7 @@ def add_subcommand(subparsers) -> None:
                     "summary.json, summary.md and the figures.")
     parser.add_argument("study", metavar="STUDY_OR_FILE",
                         help="a study YAML file, or a shipped study: "
-                             + ", ".join(shipped_study_names()))
+                             + ", ".join(shipped_names("study")))
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="output folder (default: out/<study name>)")
     parser.add_argument("--scheduler", metavar="ADDRESS", default=None,

@@ -26,15 +26,14 @@ import pandas as pd
 
 from dozer_drake import sweep
 from dozer_drake.bench import machine_info
-from dozer_drake.study import load_study, study_path
+from dozer_drake.loading import load_scenario, load_study
 
 
 def warm_up() -> float:
     """A short NMPC run on this worker (imports, diagram build, compiled model loaded)."""
-    from dozer_drake.analysis.outputs import resolve_scenario
     from dozer_drake.simulation import simulate
 
-    return simulate(resolve_scenario("stationary", {"duration_s": 0.2})).wall_time_s
+    return simulate(load_scenario("stationary", overrides={"duration_s": 0.2})).wall_time_s
 
 
 def measure(study, workers: int, out: Path) -> dict:
@@ -66,7 +65,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--out", default="out/sweep_bench")
     args = parser.parse_args(argv)
-    study = load_study(study_path(args.study), samples=args.samples)
+    study = load_study(args.study, samples=args.samples)
     out = Path(args.out)
     machine = machine_info()
     print("sweep_bench: " + ", ".join(f"{k} {v}" for k, v in machine.items()), flush=True)

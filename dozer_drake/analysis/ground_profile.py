@@ -1,7 +1,7 @@
 """The ground along world x as a run left it, for the figures and the Meshcat scene.
 
-The original ground is the scenario's: the terrain's when it has one, else the soil law's, else
-the level z = 0 that the references are written against. A space-domain run (the machine
+The original ground is the scenario's one `ground` (which the terrain and the soil share; by
+default the level z = 0 that the references are written against). A space-domain run (the machine
 drives along a ground profile) leaves the ground as cut: for terrain runs the terrain's own
 final heights (SimulationResult.final_ground_m), otherwise the original ground lowered along
 the blade edge's logged world path by the terrain model's cut law (model.ground.cut_ground).
@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from dozer_drake.build.scenario_physics import original_ground
 from dozer_drake.model import cutting
-from dozer_drake.model.ground import GroundGrid, cut_ground, ground_height
+from dozer_drake.model.ground import GroundGrid, cut_ground
 from dozer_drake.scenario import Scenario
 from dozer_drake.simulation import SimulationResult
 
@@ -22,14 +23,9 @@ PROFILE_STEP_M = 0.02
 
 
 def original_ground_m(scenario: Scenario, x_m) -> np.ndarray:
-    """Elevation of the scenario's original (uncut) ground at world x (m)."""
-    x = np.asarray(x_m, dtype=float)
-    terrain = scenario.body_motion.terrain
-    if terrain.enabled:
-        return ground_height(*terrain.original_ground(), x)
-    if scenario.soil.enabled:
-        return cutting.ground_elevation(scenario.soil, x)
-    return np.zeros_like(x)
+    """Elevation of the scenario's original (uncut) ground at world x (m): its knots, linear
+    between them."""
+    return cutting.ground_elevation(scenario.ground, np.asarray(x_m, dtype=float))
 
 
 def ground_as_cut(result: SimulationResult,
@@ -39,7 +35,7 @@ def ground_as_cut(result: SimulationResult,
     scenario = result.scenario
     x_lo, x_hi = x_range
     if result.final_ground_m is not None:
-        grid, _ = scenario.body_motion.terrain.original_ground()
+        grid, _ = original_ground(scenario)
         inside = (grid.x >= x_lo) & (grid.x <= x_hi)
         return grid.x[inside], np.asarray(result.final_ground_m)[inside]
     grid = GroundGrid.spanning(x_lo, x_hi, PROFILE_STEP_M)

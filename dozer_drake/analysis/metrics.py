@@ -14,7 +14,7 @@ from importlib import metadata
 
 import numpy as np
 
-from dozer_drake.control.backends import counts_iterations
+from dozer_drake.control.backends import counts_iterations, solver_name
 from dozer_drake.simulation import SimulationResult
 
 SETTLE_S = 1.0
@@ -48,18 +48,18 @@ METRIC_NOTES = {
                         "rollouts (values and sensitivities); the rest is the solver, Drake's "
                         "MathematicalProgram and the Python callbacks",
     "joint_constrained_solves": "solves that solved the program with the joint-range "
-                                "constraint (Nmpc.joint_range_constraint)",
-    "deadline_misses": "solves that returned later than Nmpc.deadline_ms after they started "
-                       "(wall_ms > deadline_ms); deadline_overshoot_max_ms is max(wall_ms - "
+                                "constraint (nmpc.problem.joint_range_constraint)",
+    "deadline_misses": "solves that returned later than nmpc.timing.deadline_ms after they "
+                       "started (wall_ms > deadline_ms); deadline_overshoot_max_ms is max(wall_ms - "
                        "deadline_ms), negative when every solve kept it",
     "deadline_stops": "solves stopped at the deadline (they returned within it and applied "
                       "their best feasible plan, or the shifted plan: see solver_failures)",
-    "preparation_ms": "solver 'rti' with Nmpc.rti_preparation: wall time of the preparation "
+    "preparation_ms": "solver !Rti with its preparation: wall time of the preparation "
                       "phase run after each command (the next solve's linearisation at the "
                       "predicted state): it delays no command, solve_ms (the feedback phase) "
                       "does; prepared_solves counts the solves whose feedback used one; ms",
     "delay_ms": "computation delay applied in the simulation: from a solve's start to the "
-                "instant its command acts (Nmpc.command_timing; 0 for 'start')",
+                "instant its command acts (nmpc.timing.command_timing; 0 for 'start')",
     "realtime_factor": "simulated s per wall s (> 1: faster than real time)",
     "world_error_max_last_2s_m": "max |world error| over the run's last 2 s (steady state in "
                                  "the shipped scenarios); m",
@@ -136,7 +136,7 @@ def solve_metrics(result: SimulationResult) -> dict:
         "model_time_share": float(np.sum(log.array("model_ms")) / np.sum(wall_ms)),
         "rollout_us_median": None if peer else _rollout_us_median(log),
         "joint_constrained_solves": int(np.sum(log.array("joint_constrained"))),
-        **deadline_metrics(log, result.scenario.nmpc.deadline_s),
+        **deadline_metrics(log, result.scenario.nmpc.timing.deadline_s),
         **preparation_metrics(log),
     }
 
@@ -180,7 +180,8 @@ def preview_pose_errors(result: SimulationResult) -> dict:
     if "horizon_end_pose" not in logs:
         return {"preview_z_error_max_m": None, "preview_pitch_error_max_rad": None}
     t = logs["time"]
-    ahead = t + scenario.nmpc.prediction_horizon * scenario.nmpc.sample_time_s
+    ahead = t + (scenario.nmpc.problem.prediction_horizon
+                 * scenario.nmpc.timing.sample_time_s)
     inside = ahead <= t[-1]
     actual = np.array([np.interp(ahead[inside], t, logs["body_pose"][:, i]) for i in range(3)]).T
     error = logs["horizon_end_pose"][inside] - actual
@@ -201,7 +202,7 @@ def compute_metrics(result: SimulationResult) -> dict:
     nmpc = scenario.controller == "nmpc"
     metrics = {
         "scenario": scenario.name,
-        "solver": scenario.nmpc.solver if nmpc else None,
+        "solver": solver_name(scenario.nmpc.solver) if nmpc else None,
         "solver_options": result.solver_options,
         "controller": scenario.controller,
         "reference_domain": scenario.reference.domain if nmpc else None,

@@ -1,4 +1,4 @@
-"""Shipped scenarios and what a run leaves on disk.
+"""What a run leaves on disk.
 
 A run's folder holds everything needed to know what made it: ``scenario.yaml`` (every field the
 run used, machine parameters and command-line overrides included, written by `dump_scenario`),
@@ -13,7 +13,6 @@ from __future__ import annotations
 import csv
 import json
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +21,8 @@ from pydrake.geometry import Meshcat
 
 from dozer_drake.analysis import metrics
 from dozer_drake.control.records import FIELD_NAMES as SOLVE_COLUMNS
-from dozer_drake.scenario import Scenario, dump_scenario, load_scenario, with_overrides
+from dozer_drake.loading import load_scenario, with_solver
+from dozer_drake.scenario import Scenario, dump_scenario
 from dozer_drake.simulation import ProgressCallback, SimulationResult, simulate
 
 TIMESERIES_COLUMNS = {
@@ -46,48 +46,6 @@ TIMESERIES_COLUMNS = {
 has one column per step k = 1..Np of the horizon. The last three are derived (see
 dozer_drake.analysis.metrics): the desired world elevation of the edge, the world error edge_z -
 desired, and the joint error theta1 - theta1_ref."""
-
-
-def shipped_scenario_names() -> list[str]:
-    """Names of the scenarios shipped in dozer_drake/scenarios/ (file names without .yaml)."""
-    folder = resources.files("dozer_drake") / "scenarios"
-    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
-
-
-def shipped_scenario_path(name: str) -> str:
-    """Path of the shipped scenario file `name` (with or without .yaml)."""
-    stem = name[: -len(".yaml")] if name.endswith(".yaml") else name
-    path = resources.files("dozer_drake") / "scenarios" / f"{stem}.yaml"
-    if not path.is_file():
-        raise ValueError(f"{name!r} is neither a scenario file nor a shipped scenario: shipped are "
-                         f"{', '.join(shipped_scenario_names())}")
-    return str(path)
-
-
-def resolve_scenario(name_or_path: str, overrides: dict[str, object] | None = None) -> Scenario:
-    """Loads a scenario from a YAML file path, or else by its shipped name (see
-    `shipped_scenario_names`), with `overrides` (dotted path -> value) set on top."""
-    path = Path(name_or_path)
-    if path.exists() or len(path.parts) > 1 or path.suffix in (".yaml", ".yml"):
-        return load_scenario(filename=str(path), overrides=overrides)
-    return load_scenario(filename=shipped_scenario_path(name_or_path), overrides=overrides)
-
-
-def prepare_scenario(name_or_path: str | Scenario, solver: str | None = None,
-                     overrides: dict[str, object] | None = None) -> Scenario:
-    """The scenario to run: loaded by `resolve_scenario` (unless given), with `overrides`
-    (dotted path -> value) set and the NMPC's solver overridden by `solver` when given (a
-    test-law scenario refuses a solver)."""
-    if isinstance(name_or_path, Scenario):
-        scenario = with_overrides(name_or_path, overrides) if overrides else name_or_path
-    else:
-        scenario = resolve_scenario(name_or_path, overrides)
-    if solver is not None:
-        if scenario.controller != "nmpc":
-            raise ValueError(f"scenario {scenario.name!r} uses controller "
-                             f"{scenario.controller!r}: a solver applies to 'nmpc' only")
-        scenario = with_overrides(scenario, {"nmpc.solver": solver})
-    return scenario
 
 
 def timeseries(result: SimulationResult) -> dict[str, np.ndarray]:
@@ -192,8 +150,8 @@ def run_to_folder(scenario: str | Scenario, out_dir: str | Path | None = None,
                   use_meshcat: bool = False, solver: str | None = None,
                   progress: bool | ProgressCallback = False, meshcat: Meshcat | None = None,
                   realtime_rate: float | None = None) -> RunFolder:
-    """Simulates a scenario (a Scenario, shipped name or YAML path; `solver` overrides its
-    NMPC solver, see `prepare_scenario`) and writes its outputs (`write_run_outputs`), the
+    """Simulates a scenario (a Scenario, shipped name or YAML path; `solver` replaces its
+    NMPC solver by that short name, see `loading.with_solver`) and writes its outputs (`write_run_outputs`), the
     figures for its controller (`plotting.plot_run`) and, with use_meshcat or a given meshcat,
     a Meshcat recording (meshcat.html) showing the ground as cut, the blade edge's world path
     and its desired path (`visualization.draw_run`). out_dir defaults to out/<scenario name>;
@@ -202,7 +160,10 @@ def run_to_folder(scenario: str | Scenario, out_dir: str | Path | None = None,
     from dozer_drake.analysis import plotting
     from dozer_drake.analysis import visualization
 
-    scenario = prepare_scenario(scenario, solver)
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario, solver=solver)
+    elif solver is not None:
+        scenario = with_solver(scenario, solver)
     out = Path(out_dir) if out_dir is not None else Path("out") / scenario.name
     if meshcat is None and use_meshcat:
         meshcat = visualization.start_meshcat()

@@ -16,6 +16,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
 from dozer_drake.analysis.ground_profile import ground_as_cut, original_ground_m
+from dozer_drake.build.scenario_physics import desired_elevation
+from dozer_drake.control.backends import solver_name
 from dozer_drake.scenario import dump_scenario
 from dozer_drake.simulation import SimulationResult
 
@@ -44,7 +46,7 @@ def _run_label(result: SimulationResult) -> str:
     """The scenario's name, with the NMPC's solver when it has one."""
     scenario = result.scenario
     if scenario.controller == "nmpc":
-        return f"{scenario.name} (NMPC, {scenario.nmpc.solver})"
+        return f"{scenario.name} (NMPC, {solver_name(scenario.nmpc.solver)})"
     return scenario.name
 
 
@@ -261,7 +263,7 @@ def plot_valve_pressures(result: SimulationResult, path: Path) -> Path:
 def solve_times_figure(result: SimulationResult) -> Figure:
     """Each NMPC solve's wall time over the run (the rows of solves.csv), against the sample
     time Ts and, where the scenario sets one, the solve deadline."""
-    log, settings = result.solve_log, result.scenario.nmpc
+    log, settings = result.solve_log, result.scenario.nmpc.timing
     fig, (ax,) = _figure(1)
     t, wall = log.array("time_s"), log.array("wall_ms")
     ax.plot(t, wall, ".", color="C0", ms=3, label=f"solve wall time (median {np.median(wall):.3g} "
@@ -305,7 +307,7 @@ def cut_profile_figure(result: SimulationResult) -> Figure:
     ax.plot(x, cut, color=GROUND_COLOR, lw=3.0, label="ground as cut")
     ax.plot(x, original_ground_m(result.scenario, x), color=GROUND_COLOR, lw=1.2, ls="--",
             label="original ground")
-    desired = result.scenario.reference.desired_elevation()
+    desired = desired_elevation(result.scenario.reference)
     ax.plot(x, desired(x), color="C2", lw=1.4, ls="--", label="desired profile")
     ax.plot(edge[:, 0], edge[:, 1], color="C3", lw=1.0, zorder=3,
             label="blade edge (world path)")

@@ -49,18 +49,20 @@ import numpy as np
 from dozer_drake.control.acados_setup import cache_folder, import_acados_template
 from dozer_drake.control.casadi_backend import step_function
 from dozer_drake.control.ocp import INPUT_BOUNDS, Ocp, ProgramResult, ShootingProblem
+from dozer_drake.nmpc_settings import Acados
 
-NLP_SOLVERS = {"acados-rti": "SQP_RTI", "acados-sqp": "SQP"}
-"""The acados backends by Nmpc.solver name: their nlp_solver_type."""
+NLP_SOLVERS = {"rti": "SQP_RTI", "sqp": "SQP"}
+"""acados's nlp_solver_type by Acados.nlp_solver."""
 
 ACADOS_STATUS = {0: "ACADOS_SUCCESS", 1: "ACADOS_NAN_DETECTED", 2: "ACADOS_MAXITER",
                  3: "ACADOS_MINSTEP", 4: "ACADOS_QP_FAILURE", 5: "ACADOS_READY"}
 
 
-def solver_settings(ocp: Ocp, settings) -> dict:
-    """The acados solver options of this OCP and scenario.Nmpc (recorded with every run)."""
+def solver_settings(ocp: Ocp, settings: Acados) -> dict:
+    """The acados solver options of this OCP and nmpc_settings.Acados (recorded with every
+    run)."""
     return {
-        "nlp_solver_type": NLP_SOLVERS[settings.solver],
+        "nlp_solver_type": NLP_SOLVERS[settings.nlp_solver],
         "hessian_approx": "GAUSS_NEWTON",
         "qp_solver": "PARTIAL_CONDENSING_HPIPM",
         "integrator_type": "DISCRETE",
@@ -72,7 +74,7 @@ def solver_settings(ocp: Ocp, settings) -> dict:
         "regularize_method": "PROJECT",
         # Full SQP: a merit-function line search (full Gauss-Newton steps diverge from a poor
         # start); RTI takes its one full step, as RTI does.
-        "globalization": "MERIT_BACKTRACKING" if settings.solver == "acados-sqp"
+        "globalization": "MERIT_BACKTRACKING" if settings.nlp_solver == "sqp"
         else "FIXED_STEP",
         "nlp_solver_max_iter": settings.max_iterations,
         "nlp_solver_tol_stat": settings.optimality_tolerance,
@@ -87,7 +89,7 @@ class AcadosBackend:
 
     counts_iterations = True
 
-    def __init__(self, ocp: Ocp, model, settings):
+    def __init__(self, ocp: Ocp, model, settings: Acados):
         start = time.perf_counter()
         acados_template = import_acados_template()
         self._ocp, self._model = ocp, model
@@ -97,8 +99,8 @@ class AcadosBackend:
         f_d = step_function(model.constants, model.sample_time_s / model.substeps,
                             model.substeps)
         key = self._cache_key(f_d)
-        folder = cache_folder("acados", f"{settings.solver}-{key}")
-        name = f"dozer_{settings.solver.replace('-', '_')}_{key}"
+        folder = cache_folder("acados", f"acados-{settings.nlp_solver}-{key}")
+        name = f"dozer_acados_{settings.nlp_solver}_{key}"
 
         x = ca.SX.sym("x", 7)  # the model's 6 states and u_prev
         u = ca.SX.sym("u", 1)
@@ -148,9 +150,9 @@ class AcadosBackend:
                 problem, json_file=str(json_file), build=not built, generate=not built,
                 verbose=False)
         self._set_stage_data()
-        self.prepares = settings.solver == "acados-rti"
+        self.prepares = settings.nlp_solver == "rti"
         """acados-rti splits its RTI into acados's preparation and feedback phases (with
-        Nmpc.rti_preparation; see `prepare`)."""
+        Acados.preparation; see `prepare`)."""
         self._prepared = None
         self.build_time_s = time.perf_counter() - start
         self.reused_build = built
@@ -188,7 +190,7 @@ class AcadosBackend:
         inputs = start[np.minimum(np.arange(np_), nc - 1)]
         x0 = np.asarray(data.x0, dtype=float)
         # The start's states, the initial guess: the prediction model's own rollout (the
-        # compiled one with model_backend "numba": 26 us, against 200 us for CasADi's
+        # compiled one with nmpc.model.backend "numba": 26 us, against 200 us for CasADi's
         # f_d.mapaccum called from Python; the same f_d).
         states = self._model.rollout(x0, start, np_, data.tau_ext, data.pitch)
         parameters = np.array([data.tau_ext, data.pitch], dtype=float)
@@ -215,9 +217,11 @@ class AcadosBackend:
         plan = np.array([solver.get(k, "u")[0] for k in range(self._control_horizon)])
         finite = bool(np.all(np.isfinite(plan)))
         success = code == 0 and finite
-        return ProgramResult(plan, success, ACADOS_STATUS.get(code, f"acados status {code}"),
-                             float(solver.get_cost()) if success else np.nan,
-                             finite and code == 2, int(np.ravel(solver.get_stats("sqp_iter"))[0]))
+        return ProgramResult(plan=plan, success=success,
+                             status=ACADOS_STATUS.get(code, f"acados status {code}"),
+                             cost=float(solver.get_cost()) if success else np.nan,
+                             iteration_limited=finite and code == 2,
+                             iterations=int(np.ravel(solver.get_stats("sqp_iter"))[0]))
 
     def solve_program(self, problem: ShootingProblem, start, constrained: bool) -> ProgramResult:
         """acados's OCP (the joint range always in it) from `start` held to Np and the states

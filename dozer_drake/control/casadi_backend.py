@@ -42,6 +42,7 @@ import numpy as np
 from dozer_drake.control.ocp import (INPUT_BOUNDS, Ocp, ProgramResult, ShootingProblem,
                                      inside_joint_range)
 from dozer_drake.model.prediction import rk4_sample
+from dozer_drake.nmpc_settings import CASADI_METHODS, Casadi
 
 _MISSING = object()
 
@@ -85,11 +86,12 @@ def step_function(constants, step_s: float, substeps: int) -> ca.Function:
                        ["x", "u", "tau_ext", "pitch"], ["x_next"])
 
 
-VARIANTS = ("casadi-ipopt", "casadi-ipopt-mx", "casadi-sqp-gn", "casadi-sqp-gn-jit")
-"""The CasADi configurations (Nmpc.solver names), see `CasadiBackend`."""
+VARIANTS = tuple(f"casadi-{method}" for method in CASADI_METHODS)
+"""The CasADi configurations by their solver names (Casadi.method behind "casadi-"), see
+`CasadiBackend`."""
 
 
-def nlpsol_options(settings) -> dict:
+def nlpsol_options(settings: Casadi) -> dict:
     """The options of the peer's CasADi nlpsol and its IPOPT."""
     return {
         "ipopt": {"print_level": 0, "sb": "yes", "tol": settings.optimality_tolerance,
@@ -192,7 +194,7 @@ def _compiled(function: ca.Function) -> tuple[ca.Function, float, bool]:
 
 
 class CasadiBackend:
-    """Eqs. (13)-(15) in CasADi, one of `VARIANTS` (settings.solver), built once from the Ocp
+    """Eqs. (13)-(15) in CasADi, one of `VARIANTS` (settings.method), built once from the Ocp
     and the prediction model's constants and discretisation (`model.constants`,
     `model.sample_time_s`, `model.substeps`):
 
@@ -218,13 +220,13 @@ class CasadiBackend:
 
     counts_iterations = True
 
-    def __init__(self, ocp: Ocp, model, settings):
+    def __init__(self, ocp: Ocp, model, settings: Casadi):
         start = time.perf_counter()
-        if settings.solver not in VARIANTS:
-            raise ValueError(f"Nmpc.solver = {settings.solver!r} is not a CasADi variant: "
-                             f"accepted {', '.join(VARIANTS)}")
+        if settings.method not in CASADI_METHODS:
+            raise ValueError(f"Casadi.method = {settings.method!r} is invalid: accepted "
+                             f"{', '.join(CASADI_METHODS)}")
         self._settings, self._ocp = settings, ocp
-        self.variant = settings.solver
+        self.variant = f"casadi-{settings.method}"
         self.step_function = step_function(model.constants,
                                            model.sample_time_s / model.substeps, model.substeps)
         expanded = self.variant == "casadi-ipopt"
@@ -294,9 +296,10 @@ class CasadiBackend:
         finite = bool(np.all(np.isfinite(plan)))
         status = str(stats["return_status"])
         success = bool(stats["success"]) and finite
-        return ProgramResult(plan, success, status, float(solution["f"]) if success else np.nan,
-                             finite and status == "Maximum_Iterations_Exceeded",
-                             int(stats.get("iter_count", 0)))
+        return ProgramResult(plan=plan, success=success, status=status,
+                             cost=float(solution["f"]) if success else np.nan,
+                             iteration_limited=finite and status == "Maximum_Iterations_Exceeded",
+                             iterations=int(stats.get("iter_count", 0)))
 
     def _solve_gauss_newton(self, args, start, constrained: bool) -> ProgramResult:
         """The Gauss-Newton SQP of the class docstring, from `start` (clipped to the box)."""
@@ -337,8 +340,10 @@ class CasadiBackend:
             plan, cost = self._line_search(plan, step, cost, gradient, args, constrained)
         finite = bool(np.all(np.isfinite(plan)))
         success = status == "Solve_Succeeded" and finite
-        return ProgramResult(plan, success, status, cost if success else np.nan,
-                             finite and status == "Maximum_Iterations_Exceeded", iterations)
+        return ProgramResult(plan=plan, success=success, status=status,
+                             cost=cost if success else np.nan,
+                             iteration_limited=finite and status == "Maximum_Iterations_Exceeded",
+                             iterations=iterations)
 
     def _line_search(self, plan, step, cost, gradient, args, constrained: bool):
         """Backtracking (Armijo, halving) on J along the QP's step; with the joint range, a

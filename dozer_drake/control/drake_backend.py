@@ -22,6 +22,7 @@ from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, Solve
 
 from dozer_drake.control.ocp import (DEADLINE_RESERVE_S, INPUT_BOUNDS, Ocp, ProgramResult,
                                      ShootingProblem)
+from dozer_drake.nmpc_settings import Ipopt, Snopt, TimingSettings
 
 IPOPT_DEADLINE_RESERVE_S = 1.0e-3
 """IPOPT's wind-down from a raised `DeadlineReached` to solve_ocp's return measured 0.35-0.5 ms
@@ -29,12 +30,13 @@ on the trench (SNOPT's fits DEADLINE_RESERVE_S), and its steps between rollouts 
 than twice their median: with 0.3 ms its stopped solves returned up to 0.8 ms late."""
 
 
-def make_solver(settings, iteration_limit: int | None = None):
+def make_solver(settings: Snopt | Ipopt, timing: TimingSettings,
+                iteration_limit: int | None = None):
     """The solver and its options, as recorded in the run's scenario (iteration_limit: instead
-    of settings.max_iterations)."""
+    of settings.max_iterations; timing.deadline_s: the solver's backstop time limit)."""
     options = SolverOptions()
     limit = settings.max_iterations if iteration_limit is None else iteration_limit
-    if settings.solver == "snopt":
+    if isinstance(settings, Snopt):
         solver = SnoptSolver()
         options.SetOption(solver.id(), "Major iterations limit", limit)
         options.SetOption(solver.id(), "Major optimality tolerance", settings.optimality_tolerance)
@@ -45,20 +47,20 @@ def make_solver(settings, iteration_limit: int | None = None):
         # SNOPT formats its iteration log even when no print file is open.
         options.SetOption(solver.id(), "Major print level", 0)
         options.SetOption(solver.id(), "Minor print level", 0)
-        if math.isfinite(settings.deadline_s):
+        if math.isfinite(timing.deadline_s):
             # A backstop (CPU seconds, checked per iteration): ShootingProblem's wall-clock
             # check before every rollout is what holds the deadline.
-            options.SetOption(solver.id(), "Time limit", settings.deadline_s)
-    elif settings.solver == "ipopt":
+            options.SetOption(solver.id(), "Time limit", timing.deadline_s)
+    elif isinstance(settings, Ipopt):
         solver = IpoptSolver()
         options.SetOption(solver.id(), "max_iter", limit)
         options.SetOption(solver.id(), "tol", settings.optimality_tolerance)
         options.SetOption(solver.id(), "print_level", 0)
         options.SetOption(solver.id(), "hessian_approximation", "limited-memory")
-        if math.isfinite(settings.deadline_s):  # a backstop, as SNOPT's time limit
-            options.SetOption(solver.id(), "max_wall_time", settings.deadline_s)
+        if math.isfinite(timing.deadline_s):  # a backstop, as SNOPT's time limit
+            options.SetOption(solver.id(), "max_wall_time", timing.deadline_s)
     else:
-        raise ValueError(f"Nmpc.solver = {settings.solver!r}: accepted 'snopt' or 'ipopt'")
+        raise ValueError(f"Nmpc.solver = {settings!r}: accepted !Snopt or !Ipopt")
     return solver, options
 
 
@@ -81,7 +83,7 @@ class _Preconditioned:
 
 
 class DrakeNlpBackend:
-    """SNOPT or IPOPT on the preconditioned programs (settings: a scenario.Nmpc).
+    """SNOPT or IPOPT on the preconditioned programs (settings: nmpc_settings.Snopt or Ipopt).
 
     With SNOPT and the box-only program, a solve not converged after
     `preconditioner_refresh_iterations` major iterations is restarted from its iterate with the
@@ -95,13 +97,13 @@ class DrakeNlpBackend:
 
     counts_iterations = False
 
-    def __init__(self, ocp: Ocp, settings):
+    def __init__(self, ocp: Ocp, settings: Snopt | Ipopt, timing: TimingSettings):
         self._ocp = ocp
-        self._settings = settings
-        self.deadline_reserve_s = (IPOPT_DEADLINE_RESERVE_S if settings.solver == "ipopt"
+        self._settings, self._timing = settings, timing
+        self.deadline_reserve_s = (IPOPT_DEADLINE_RESERVE_S if isinstance(settings, Ipopt)
                                    else DEADLINE_RESERVE_S)
         """What the problems this backend solves keep free before their deadline."""
-        self._solver, options = make_solver(settings)
+        self._solver, options = make_solver(settings, timing)
         self._options = {settings.max_iterations: options}  # by iteration limit
         self._active: _Preconditioned | None = None
         self._programs = {constrained: self._make_program(constrained)
@@ -144,14 +146,15 @@ class DrakeNlpBackend:
 
     def _options_for(self, iteration_limit: int):
         if iteration_limit not in self._options:
-            self._options[iteration_limit] = make_solver(self._settings, iteration_limit)[1]
+            self._options[iteration_limit] = make_solver(self._settings, self._timing,
+                                                         iteration_limit)[1]
         return self._options[iteration_limit]
 
     def solve_program(self, problem: ShootingProblem, start, constrained: bool) -> ProgramResult:
         settings = self._settings
         prog, z, box = self._programs[constrained]
-        refresh = settings.preconditioner_refresh_iterations
-        if settings.solver != "snopt" or refresh == 0 or constrained:
+        refresh = getattr(settings, "preconditioner_refresh_iterations", 0)  # SNOPT's only
+        if refresh == 0 or constrained:
             refresh = settings.max_iterations
         budget = settings.max_iterations
         previous = None  # the last restart's iteration-limited iterate
@@ -181,6 +184,6 @@ class DrakeNlpBackend:
         finally:
             self._active = None
         success = result.is_success() and finite
-        return ProgramResult(plan, success, status,
-                             result.get_optimal_cost() if success else np.nan,
-                             finite and status == "kIterationLimit")
+        return ProgramResult(plan=plan, success=success, status=status,
+                             cost=result.get_optimal_cost() if success else np.nan,
+                             iteration_limited=finite and status == "kIterationLimit")

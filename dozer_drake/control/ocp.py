@@ -27,7 +27,8 @@ from typing import Protocol
 import numpy as np
 
 from dozer_drake.control.records import DEADLINE, EXCEPTION, NON_FINITE_MEASUREMENT
-from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
+from dozer_drake.model.tracking_cost import tracking_cost_and_gradient
+from dozer_drake.nmpc_settings import OcpSettings
 
 _LOG = logging.getLogger(__name__)
 
@@ -97,7 +98,7 @@ class Ocp:
         + W (ref_Np - theta_Np)^2,
     the input held at u_{Nc-1} after the control horizon (so eq. 15's n = Nc term is zero),
     subject to u in [-1, 1] and theta_k inside the stroke's joint range. The weights carry the
-    settings' `cost_scale`, which leaves the minimiser unchanged and puts the values near one
+    settings' `cost_scale` (OcpSettings), which leaves the minimiser unchanged and puts the values near one
     for the solvers' tolerances.
     """
 
@@ -124,8 +125,9 @@ class Ocp:
                            (float(self.joint_range[0]), float(self.joint_range[1])))
 
     @classmethod
-    def from_settings(cls, settings, joint_range) -> Ocp:
-        """The OCP of scenario.Nmpc settings (horizons, weights, cost_scale, constraint mode)."""
+    def from_settings(cls, settings: OcpSettings, joint_range) -> Ocp:
+        """The OCP of its settings (horizons, weights, cost_scale, constraint mode) and the
+        stroke's joint range."""
         np_ = settings.prediction_horizon
         k = np.arange(1, np_ + 1)
         weights = settings.q_weight * settings.q_growth ** (k - 1.0)
@@ -313,7 +315,7 @@ class ShootingProblem:
         return self.within_joint_range(plan) and self.cost(plan) < self.cost(warm)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class ProgramResult:
     """One program solved by a backend."""
 
@@ -354,7 +356,7 @@ class OcpBackend(Protocol):
         ...
 
 
-@dataclass
+@dataclass(kw_only=True)
 class PlanResult:
     """What a solve of the OCP returns: the plan to apply and how it was reached."""
 
@@ -429,6 +431,8 @@ def solve_ocp(backend: OcpBackend, problem: ShootingProblem, previous_plan,
     fallback = not (success or inexact)
     if fallback:
         plan = warm
-    return PlanResult(np.clip(plan, *INPUT_BOUNDS), success, status, float(cost), fallback,
-                      inexact, iterations if backend.counts_iterations else problem.rollouts,
-                      1e3 * problem.model_seconds, constrained, problem.deadline_reached)
+    return PlanResult(plan=np.clip(plan, *INPUT_BOUNDS), success=success, status=status,
+                      cost=float(cost), fallback=fallback, inexact=inexact,
+                      effort=iterations if backend.counts_iterations else problem.rollouts,
+                      model_ms=1e3 * problem.model_seconds, joint_constrained=constrained,
+                      deadline_stop=problem.deadline_reached)

@@ -18,7 +18,7 @@ NON_FINITE_MEASUREMENT = "non-finite measurement"
 EXCEPTION = "exception"
 OTHER_STATUS = "other"
 DEADLINE = "deadline"
-"""The solve was stopped at Nmpc.deadline_ms (the best feasible plan, or the shifted one)."""
+"""The solve was stopped at nmpc.timing.deadline_ms (the best feasible plan, or the shifted one)."""
 QP_FAILED = "qp failed"
 """The real-time iteration's QP was not solved (rti backend)."""
 
@@ -50,9 +50,9 @@ def status_code(status: str) -> int:
     return STATUS_NAMES.index(status if status in STATUS_NAMES else OTHER_STATUS)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class SolveRecord:
-    """What one NMPC solve did."""
+    """What one NMPC solve did (constructed by keyword: a record has many booleans)."""
 
     time_s: float
     wall_ms: float
@@ -73,20 +73,20 @@ class SolveRecord:
     sensitivities): the rest is the solver and its callbacks. For the CasADi peer, whose model
     runs inside IPOPT, only the rollouts of our warm start and plan checks."""
     joint_constrained: bool = False
-    """The program with the joint-range constraint was solved (see Nmpc.joint_range_constraint):
+    """The program with the joint-range constraint was solved (see nmpc.problem.joint_range_constraint):
     always, or because the plan of the program without it left the joint range."""
     # Fields added later go at the end: a record's vector (and a CSV of records) keeps the
     # older fields' positions.
     deadline_stop: bool = False
-    """The solve was stopped at Nmpc.deadline_ms and applied its best feasible plan so far (if
+    """The solve was stopped at nmpc.timing.deadline_ms and applied its best feasible plan so far (if
     better than the shifted plan; else the shifted plan, a fallback)."""
     delay_ms: float = 0.0
     """Computation delay applied in the simulation: the command of this solve acts this long
-    after time_s (Nmpc.command_timing: 0 for "start", Ts for "next_sample", the measured wall
+    after time_s (nmpc.timing.command_timing: 0 for "start", Ts for "next_sample", the measured wall
     time rounded up to the release grid for "measured")."""
     preparation_ms: float = 0.0
     """Wall time of the preparation phase that followed this solve's command (the real-time
-    iteration with Nmpc.rti_preparation; 0 otherwise): computed after the command is out, so
+    iteration with Rti.preparation; 0 otherwise): computed after the command is out, so
     it delays no command, but it must fit in the sample."""
     prepared: bool = False
     """This solve's feedback phase used a linearisation prepared before its measurement (the

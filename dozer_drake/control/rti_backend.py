@@ -1,4 +1,4 @@
-"""The real-time iteration (RTI): one Gauss-Newton QP per sample (Nmpc.solver = "rti").
+"""The real-time iteration (RTI): one Gauss-Newton QP per sample (nmpc.solver: !Rti).
 
 The scheme acados made standard (Diehl, Bock, Schloeder 2005): instead of solving the NLP of
 eqs. (13)-(15) to convergence, each sample takes one Gauss-Newton step of it from the shifted
@@ -10,22 +10,22 @@ sensitivities at (x0, u_s), the step du solves the QP
             lo - theta <= S du <= hi - theta           (the joint range, linearised),
 
 and the plan is u_s + du (ShootingProblem gives H, g, theta and S: the same model, cost and
-floor as the NLP solvers). `rti_iterations` > 1 repeats the step from the new plan (a few
+floor as the NLP solvers). `Rti.iterations` > 1 repeats the step from the new plan (a few
 SQP iterations) while the deadline leaves time and the last step moved an input by at least
-`rti_step_tolerance`.
+`Rti.step_tolerance`.
 
-Preparation and feedback (Nmpc.rti_preparation, the default). In single shooting the measured
+Preparation and feedback (Rti.preparation, the default). In single shooting the measured
 state enters every predicted angle, so the linearisation depends on it. Once a sample's command
 is out, the preparation phase (`prepare`) predicts the next sample's state x^0 = f_d(x0, u_0)
-and takes the `rti_iterations` Gauss-Newton iterations on that predicted problem (the
+and takes the `Rti.iterations` Gauss-Newton iterations on that predicted problem (the
 advanced-step RTI of Nurkanovic et al. 2019), its last rollout with d theta / d x0 too. The
 feedback phase, when the measurement x0 arrives, does no rollout: theta is corrected to first
 order, theta(x0) = theta(x^0) + d theta / d x0 (x0 - x^0), the cost's gradient is evaluated
 there with the newly previewed reference (eq. 15 is quadratic in theta: the reference enters
 exactly), and one QP is solved. Only the feedback delays the command (the record's wall_ms, what
-Nmpc.deadline_ms bounds); the preparation's time is the record's preparation_ms. Without a
+TimingSettings.deadline_ms bounds); the preparation's time is the record's preparation_ms. Without a
 prepared linearisation (the first sample, a preparation stopped at its deadline, or
-rti_preparation False) every iteration runs at the measured state, in the feedback.
+Rti.preparation False) every iteration runs at the measured state, in the feedback.
 What does not depend on the measurement at all is prepared once, at construction: the QP is
 built once with MathematicalProgram and each solve only updates its coefficients (no program is
 built in the loop).
@@ -43,30 +43,32 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram, OsqpSolver, Sol
 from dozer_drake.control.ocp import (INPUT_BOUNDS, DeadlineReached, Ocp, ProgramResult,
                                      ShootingProblem, all_finite)
 from dozer_drake.control.records import QP_FAILED
+from dozer_drake.nmpc_settings import Rti, TimingSettings
 
 QP_TOLERANCE = 1e-7
 """OSQP's eps_abs/eps_rel and Clarabel's tolerances: OSQP's default 1e-3 is loose on the
 cost's scale (cost_scale 1e3): its error in du would be a visible wobble of the command."""
 
 
-def make_qp_solver(settings):
+def make_qp_solver(settings: Rti, timing: TimingSettings):
     """The QP solver of settings.qp_solver and its options (quiet; OSQP without polishing,
-    which prints on every solve whatever its verbosity)."""
+    which prints on every solve whatever its verbosity; timing.deadline_s: OSQP's backstop
+    time limit)."""
     options = SolverOptions()
     if settings.qp_solver == "osqp":
         solver = OsqpSolver()
         for name, value in (("verbose", 0), ("polishing", 0), ("eps_abs", QP_TOLERANCE),
                             ("eps_rel", QP_TOLERANCE)):
             options.SetOption(solver.id(), name, value)
-        if math.isfinite(settings.deadline_s):  # a backstop: the QP is tens of us
-            options.SetOption(solver.id(), "time_limit", settings.deadline_s)
+        if math.isfinite(timing.deadline_s):  # a backstop: the QP is tens of us
+            options.SetOption(solver.id(), "time_limit", timing.deadline_s)
     elif settings.qp_solver == "clarabel":
         solver = ClarabelSolver()
         options.SetOption(solver.id(), "verbose", False)
         for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas"):
             options.SetOption(solver.id(), name, QP_TOLERANCE)
     else:
-        raise ValueError(f"Nmpc.qp_solver = {settings.qp_solver!r}: accepted 'osqp' or "
+        raise ValueError(f"Rti.qp_solver = {settings.qp_solver!r}: accepted 'osqp' or "
                          "'clarabel'")
     return solver, options
 
@@ -129,7 +131,7 @@ class PreparedIteration:
 
 
 class RtiBackend:
-    """Gauss-Newton QPs of the OCP through MathematicalProgram (settings: a scenario.Nmpc).
+    """Gauss-Newton QPs of the OCP through MathematicalProgram (settings: nmpc_settings.Rti).
 
     An OcpBackend: `solve_program` takes the QP step(s) from `start`. The linearised joint
     range costs the QP little, so it is always imposed (`always_constrained`: solve_ocp then
@@ -139,12 +141,12 @@ class RtiBackend:
     counts_iterations = False
     always_constrained = True
     prepares = True
-    """The controller calls `prepare` after each command (with Nmpc.rti_preparation)."""
+    """The controller calls `prepare` after each command (with Rti.preparation)."""
 
-    def __init__(self, ocp: Ocp, settings):
+    def __init__(self, ocp: Ocp, settings: Rti, timing: TimingSettings):
         self._ocp = ocp
         self._settings = settings
-        self._solver, self._options = make_qp_solver(settings)
+        self._solver, self._options = make_qp_solver(settings, timing)
         nc, np_ = ocp.control_horizon, ocp.prediction_horizon
         prog = MathematicalProgram()
         self._step = prog.NewContinuousVariables(nc, "du")
@@ -168,7 +170,7 @@ class RtiBackend:
 
     def solver_options(self) -> dict:
         return {"qp_solver": self._settings.qp_solver,
-                "rti_iterations": self._settings.rti_iterations,
+                "rti_iterations": self._settings.iterations,
                 **self._options.options}
 
     def qp_step(self, problem: ShootingProblem, plan):
@@ -215,9 +217,11 @@ class RtiBackend:
                                                  prepared.input_sensitivity, cost,
                                                  gradient - prepared.gradient, prepared.hessian)
         if step is None:
-            return ProgramResult(prepared.plan, False, status, math.nan, False, 0)
-        return ProgramResult(np.clip(prepared.plan + step, *INPUT_BOUNDS), True, status,
-                             predicted, False, 0)
+            return ProgramResult(plan=prepared.plan, success=False, status=status,
+                                 cost=math.nan, iteration_limited=False, iterations=0)
+        return ProgramResult(plan=np.clip(prepared.plan + step, *INPUT_BOUNDS), success=True,
+                             status=status, cost=predicted, iteration_limited=False,
+                             iterations=0)
 
     def prepare(self, problem: ShootingProblem, start) -> PreparedIteration | None:
         """The preparation phase on the predicted problem (made with state_sensitivity): its
@@ -258,10 +262,10 @@ class RtiBackend:
         return self.iterate(problem, start)
 
     def iterate(self, problem: ShootingProblem, start) -> ProgramResult:
-        """Up to rti_iterations Gauss-Newton QPs (with the line search) from `start`."""
+        """Up to Rti.iterations Gauss-Newton QPs (with the line search) from `start`."""
         plan = np.clip(np.asarray(start, dtype=float), *INPUT_BOUNDS)
         status, cost, done, longest = QP_FAILED, math.nan, 0, 0.0
-        for _ in range(self._settings.rti_iterations):
+        for _ in range(self._settings.iterations):
             if done and problem.remaining_s() < 2.0 * longest:
                 break
             begin = time.perf_counter()
@@ -270,11 +274,12 @@ class RtiBackend:
                 status = status if done else qp_status
                 break
             candidate, cost = np.clip(plan + step, *INPUT_BOUNDS), predicted
-            if self._settings.rti_line_search:
+            if self._settings.line_search:
                 candidate, cost = self._line_search(problem, plan, step)
             plan, status = candidate, qp_status
             done += 1
             longest = max(longest, time.perf_counter() - begin)
-            if np.max(np.abs(step)) < self._settings.rti_step_tolerance:
+            if np.max(np.abs(step)) < self._settings.step_tolerance:
                 break  # converged: a further iteration would not move the command
-        return ProgramResult(plan, done > 0, status, cost, False, done)
+        return ProgramResult(plan=plan, success=done > 0, status=status, cost=cost,
+                             iteration_limited=False, iterations=done)

@@ -34,8 +34,7 @@ import numba
 import numpy as np
 
 from dozer_drake import parameters, units
-from dozer_drake.control import tracking_cost
-from dozer_drake.model import physics, prediction
+from dozer_drake.model import physics, prediction, tracking_cost
 from dozer_drake.parameters import MachineParams
 
 _COMPILED_MODULES = (physics, prediction)

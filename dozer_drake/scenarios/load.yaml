@@ -19,4 +19,4 @@ edge_load:
   start_s: 0.0
   ramp_s: 0.0
 nmpc:
-  solver: snopt
+  solver: !Snopt {}

@@ -14,4 +14,4 @@ reference:
   at: [0.0, 1.0, 4.0, 6.0, 9.0, 10.0]
   elevation_m: [0.03, 0.03, -0.12, -0.12, 0.03, 0.03]
 nmpc:
-  solver: snopt
+  solver: !Snopt {}

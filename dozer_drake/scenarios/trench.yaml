@@ -25,4 +25,4 @@ reference:
   at: [4.0, 6.0]
   elevation_m: [0.0, -0.2]
 nmpc:
-  solver: snopt
+  solver: !Snopt {}

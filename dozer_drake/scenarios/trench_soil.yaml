@@ -1,5 +1,5 @@
 # The trench of scenario 2 cut against soil (beyond the paper): the cutting force grows with the
-# depth below the original ground (dozer_drake.soil: 100 kN/m down, 400 kN/m against the
+# depth below the original ground (dozer_drake.model.cutting: 100 kN/m down, 400 kN/m against the
 # travel), so the load on the blade rises to about 20 kN down and 80 kN back at the trench's
 # 0.2 m depth. The NMPC is not told; the compare command adds the load observer.
 name: trench_soil
@@ -23,11 +23,12 @@ reference:
   domain: space
   at: [4.0, 6.0]
   elevation_m: [0.0, -0.2]
+ground:
+  at_m: [0.0]
+  elevation_m: [0.0]
 soil:
   enabled: true
   vertical_n_per_m: 1.0e5
   horizontal_n_per_m: 4.0e5
-  ground_at_m: [0.0]
-  ground_elevation_m: [0.0]
 nmpc:
-  solver: snopt
+  solver: !Snopt {}

@@ -1,7 +1,7 @@
 # Scenario 2 with terrain-coupled body motion (beyond the paper): as `trench`, but the body's
 # elevation and pitch are not generated signals: they follow the ground the blade cut, under
 # tracks of 3 m contact length (dozer_drake.model.ground). The paper's previewer extrapolates the
-# body's rates (eq. 17); set nmpc.previewer: terrain for the terrain-aware one.
+# body's rates (eq. 17); set nmpc.previewer.kind: terrain for the terrain-aware one.
 name: trench_terrain
 duration_s: 10.0
 controller: nmpc
@@ -14,13 +14,17 @@ body_motion:
   pitch_rad: [0.0]
   terrain:
     enabled: true
-    ground_at_m: [0.0]
-    ground_elevation_m: [0.0]
+ground:
+  at_m: [0.0]
+  elevation_m: [0.0]
+plant:
+  undercarriage:
     track_length_m: 3.0
 reference:
   domain: space
   at: [4.0, 6.0]
   elevation_m: [0.0, -0.2]
 nmpc:
-  solver: snopt
-  previewer: paper
+  solver: !Snopt {}
+  previewer:
+    kind: paper

@@ -9,7 +9,7 @@ overrides:
   duration_s: 2.0
 variants:
   paper: {}
-  observer: {estimator.enabled: true, nmpc.use_body_pitch: true}
+  observer: {estimator.enabled: true, nmpc.model.use_body_pitch: true}
 parameters:
   - name: arm_mass_and_inertia_factor
     paths: [model.arm.mass_kg, model.arm.inertia_about_joint_kg_m2]
@@ -28,7 +28,7 @@ parameters:
     low: 0.5
     high: 1.5
     relative: true
-  - path: nmpc.q_weight
+  - path: nmpc.problem.q_weight
     distribution: choice
     choices: [5.0, 10.0, 20.0]
 samples: 8

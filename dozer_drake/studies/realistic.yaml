@@ -12,7 +12,7 @@ name: realistic
 scenarios: [trench, stationary]
 variants:
   paper: {}
-  observer: {estimator.enabled: true, nmpc.use_body_pitch: true}
+  observer: {estimator.enabled: true, nmpc.model.use_body_pitch: true}
 parameters:
   # One factor on both keeps the inertia about the joint above m d^2 (ArmParams' check).
   - name: arm_mass_and_inertia_factor

@@ -14,24 +14,25 @@ from dozer_drake.control.ocp import (DEADLINE_RESERVE_S, Ocp, OcpData, ShootingP
                                      all_finite, delayed_reference, predicted_reference,
                                      shifted_plan, solve_ocp)
 from dozer_drake.control.records import SolveRecord, no_solve_yet
-from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
 from dozer_drake.model.backends import make_prediction_model
-from dozer_drake.model.prediction import ModelSmoothing, model_state
+from dozer_drake.model.prediction import model_state
+from dozer_drake.model.tracking_cost import tracking_cost_and_gradient
+from dozer_drake.nmpc_settings import Nmpc
 
 
 class NmpcController(LeafSystem):
     """Periodic NMPC at Ts with a zero-order-hold output.
 
     At every t_k = k Ts it solves eqs. (13)-(15) from the measured state (`control.ocp`, with
-    the backend of settings.solver), warm-started from the previous plan shifted by one sample,
+    the backend of nmpc.solver), warm-started from the previous plan shifted by one sample,
     and holds u_0 until t_{k+1}. A solve stopped by its iteration limit applies its plan if
     that is feasible and cheaper than the warm start (an "inexact" solve); any other failed
     solve, a non-finite solution or a non-finite measurement applies the shifted previous plan
     instead and is recorded as a fallback; a NaN never reaches the output.
 
-    A solve returns by settings.deadline_s after it starts (`control.ocp.solve_ocp`; a solve
+    A solve returns by nmpc.timing.deadline_s after it starts (`control.ocp.solve_ocp`; a solve
     stopped there is recorded as a deadline stop). When its command acts is
-    settings.command_timing:
+    nmpc.timing.command_timing:
       "start": at t_k, as if computing took no time (the zero-order hold above);
       "next_sample": at t_{k+1}: the command waits a sample in a pending state;
       "measured": at t_k plus the solve's wall time, rounded up to a grid of
@@ -40,7 +41,7 @@ class NmpcController(LeafSystem):
         events are periodic (a release at a per-solve instant would need a witness function
         and the integrator's root finding); a fine grid keeps the delay's error below one
         period, and the applied delay (the release instant - t_k) is what the record keeps.
-    With a delayed command and settings.delay_compensation, the solve starts from the state
+    With a delayed command and nmpc.timing.delay_compensation, the solve starts from the state
     predicted at the instant its command will act (the prediction model over the expected
     delay with the command held until then: Ts for next_sample, the previous solve's applied
     delay for measured), against the reference shifted by as much.
@@ -63,7 +64,7 @@ class NmpcController(LeafSystem):
       command: the valve command u in [-1, 1], held between samples.
       solve_record: the latest solve's `SolveRecord` as a vector (`SolveRecord.to_vector`);
         time_s is NaN before the first solve.
-    With the real-time iteration's preparation (settings.rti_preparation), each update ends,
+    With the real-time iteration's preparation (the solver's `preparation`), each update ends,
     once the command is set, with the preparation phase of the next solve: the linearisation at
     the state predicted for the next sample (`prepare`), which that solve's feedback phase uses.
 
@@ -73,16 +74,16 @@ class NmpcController(LeafSystem):
     (the backend's `prepared_vector`).
     """
 
-    def __init__(self, model_params, settings, joint_range):
+    def __init__(self, model_params, nmpc: Nmpc, joint_range):
+        """model_params: the controller's machine parameters; nmpc: its settings, each part
+        handed to the code that reads it; joint_range: the stroke's (lo, hi) for theta1."""
         super().__init__()
-        self.settings = settings
-        smoothing = ModelSmoothing(settings.friction_smoothing_m_s, settings.opening_smoothing,
-                                   settings.limit_valve_smoothing_pa)
-        self.model = make_prediction_model(model_params, settings.sample_time_s,
-                                           settings.substeps, smoothing, settings.model_backend)
-        self.ocp = Ocp.from_settings(settings, joint_range)
+        self.nmpc = nmpc
+        timing = self._timing = nmpc.timing
+        self.model = make_prediction_model(model_params, timing.sample_time_s, nmpc.model)
+        self.ocp = Ocp.from_settings(nmpc.problem, joint_range)
         self._tracking_cost = tracking_cost_and_gradient
-        if settings.model_backend == "numba":
+        if nmpc.model.backend == "numba":
             from dozer_drake.model.compiled import compiled_tracking_cost
 
             self._tracking_cost = compiled_tracking_cost
@@ -91,29 +92,33 @@ class NmpcController(LeafSystem):
             compiled_tracking_cost(np.zeros(np_), np.zeros((np_, nc)), np.zeros(np_),
                                    np.zeros(nc), self.ocp.error_weights, self.ocp.input_weight,
                                    np.zeros(nc))
-        self.backend = make_backend(settings, self.ocp, self.model)
+        self.backend = make_backend(nmpc.solver, self.ocp, self.model, timing)
+        # The RTI starts from the shifted plan (always_constrained): it has no warm-start steps.
+        self._gauss_newton_steps = getattr(nmpc.solver, "warm_start_gauss_newton_steps", 0)
 
         self._state_in = self.DeclareVectorInputPort("state", 6)
         self._reference_in = self.DeclareVectorInputPort("reference",
-                                                         settings.prediction_horizon)
+                                                         self.ocp.prediction_horizon)
         self._tau_ext_in = self.DeclareVectorInputPort("tau_ext", 1)
         self._pitch_in = self.DeclareVectorInputPort("body_pitch", 1)
         self._command_index = self.DeclareDiscreteState(1)
-        self._plan_index = self.DeclareDiscreteState(settings.control_horizon)
+        self._plan_index = self.DeclareDiscreteState(self.ocp.control_horizon)
         self._record_index = self.DeclareDiscreteState(no_solve_yet())
         self.DeclareStateOutputPort("command", self._command_index)
         self.DeclareStateOutputPort("solve_record", self._record_index)
-        self.DeclarePeriodicDiscreteUpdateEvent(settings.sample_time_s, 0.0, self._update)
-        self._prepares = settings.rti_preparation and getattr(self.backend, "prepares", False)
+        self.DeclarePeriodicDiscreteUpdateEvent(timing.sample_time_s, 0.0, self._update)
+        # Rti and Acados have a preparation phase (acados's only with nlp_solver "rti").
+        self._prepares = (getattr(nmpc.solver, "preparation", False)
+                          and getattr(self.backend, "prepares", False))
         if self._prepares:
             self._prepared_index = self.DeclareDiscreteState(self.backend.prepared_vector(None))
             # The last solve's reference, for the preview's drift (NaN: none yet).
             self._last_reference_index = self.DeclareDiscreteState(
-                np.full(settings.prediction_horizon, math.nan))
-        self._release_period_s = 1e-3 * settings.command_release_period_ms
-        if settings.command_timing != "start":
+                np.full(self.ocp.prediction_horizon, math.nan))
+        self._release_period_s = 1e-3 * timing.command_release_period_ms
+        if timing.command_timing != "start":
             self._pending_index = self.DeclareDiscreteState(np.array([0.0, math.inf, 0.0]))
-        if settings.command_timing == "measured":
+        if timing.command_timing == "measured":
             self.DeclarePeriodicDiscreteUpdateEvent(self._release_period_s,
                                                     0.5 * self._release_period_s,
                                                     self._release)
@@ -141,7 +146,7 @@ class NmpcController(LeafSystem):
         x0 = model_state(*state)
         if delay_s > 0.0 and all_finite(x0):
             x0 = self.model.advance(x0, held_command, delay_s, tau_ext, pitch)
-            reference = delayed_reference(reference, delay_s / self.settings.sample_time_s)
+            reference = delayed_reference(reference, delay_s / self._timing.sample_time_s)
         return x0, reference
 
     def solve(self, t: float, state, reference, tau_ext, previous_plan, pitch=0.0,
@@ -166,14 +171,15 @@ class NmpcController(LeafSystem):
         x0, reference = self.initial_state(state, reference, tau_ext, pitch, delay_s,
                                            held_command)
         problem = self.problem_at(x0, reference, tau_ext, pitch,
-                                  start + self.settings.deadline_s, prepared)
-        result = solve_ocp(self.backend, problem, previous_plan,
-                           self.settings.warm_start_gauss_newton_steps)
-        record = SolveRecord(t, 1e3 * (time.perf_counter() - start), result.success,
-                             result.status, result.effort, result.cost, float(result.plan[0]),
-                             result.fallback, result.inexact, result.model_ms,
-                             result.joint_constrained, result.deadline_stop,
-                             prepared=prepared is not None)
+                                  start + self._timing.deadline_s, prepared)
+        result = solve_ocp(self.backend, problem, previous_plan, self._gauss_newton_steps)
+        record = SolveRecord(time_s=t, wall_ms=1e3 * (time.perf_counter() - start),
+                             success=result.success, status=result.status,
+                             cost_evaluations=result.effort, cost=result.cost,
+                             command=float(result.plan[0]), fallback=result.fallback,
+                             inexact=result.inexact, model_ms=result.model_ms,
+                             joint_constrained=result.joint_constrained,
+                             deadline_stop=result.deadline_stop, prepared=prepared is not None)
         return result.plan, record, problem
 
     def prepare(self, x0, reference, tau_ext, pitch, plan, deadline: float = math.inf,
@@ -186,7 +192,7 @@ class NmpcController(LeafSystem):
         time.perf_counter instant) or from a non-finite state."""
         if not all_finite(x0, reference):
             return None, 0
-        ts = self.settings.sample_time_s
+        ts = self._timing.sample_time_s
         predicted = self.model.advance(x0, float(plan[0]), ts, tau_ext, pitch)
         problem = self.problem_at(predicted, predicted_reference(reference, previous_reference),
                                   tau_ext, pitch, deadline, state_sensitivity=True)
@@ -210,7 +216,7 @@ class NmpcController(LeafSystem):
 
     def _solve_and_prepare(self, context, discrete_state):
         begin = time.perf_counter()
-        timing, t = self.settings.command_timing, context.get_time()
+        timing, t = self._timing.command_timing, context.get_time()
         command = context.get_discrete_state(self._command_index).GetAtIndex(0)
         delay_s = 0.0
         if timing != "start":
@@ -219,8 +225,8 @@ class NmpcController(LeafSystem):
             if release <= t + 1e-9:  # a command not released before this sample acts now
                 command = pending
             # The command that acts until this solve's one does, and when that will be.
-            delay_s = self.settings.sample_time_s if timing == "next_sample" else last_delay
-        delay_s = delay_s if self.settings.delay_compensation else 0.0
+            delay_s = self._timing.sample_time_s if timing == "next_sample" else last_delay
+        delay_s = delay_s if self._timing.delay_compensation else 0.0
         state, reference = self._state_in.Eval(context), self._reference_in.Eval(context)
         tau_ext, pitch = (self._optional(self._tau_ext_in, context),
                           self._optional(self._pitch_in, context))
@@ -234,7 +240,7 @@ class NmpcController(LeafSystem):
             command = plan[0]
         else:
             if timing == "next_sample":
-                applied_delay = self.settings.sample_time_s
+                applied_delay = self._timing.sample_time_s
             else:
                 period = self._release_period_s
                 ticks = max(0, math.ceil((1e-3 * record.wall_ms - 0.5 * period) / period))
@@ -247,7 +253,7 @@ class NmpcController(LeafSystem):
         if self._prepares:  # the command is out: prepare the next solve
             preparation_start = time.perf_counter()
             # By the next sample less the feedback's own deadline.
-            window = self.settings.sample_time_s - self.settings.deadline_s
+            window = self._timing.sample_time_s - self._timing.deadline_s
             next_prepared, record.preparation_rollouts = self.prepare(
                 problem.data.x0, problem.data.reference, tau_ext, pitch, plan,
                 begin + window if math.isfinite(window) else math.inf,

@@ -1,16 +1,19 @@
 """SoilCuttingLoad: the soil's cutting force on the blade edge, growing with the depth of cut
-(the law and its parameters: dozer_drake.model.cutting, dozer_drake.scenario.SoilParams)."""
+(the law and its parameters: dozer_drake.model.cutting, dozer_drake.parameters.SoilParams; the
+original ground: dozer_drake.scenario.GroundProfile)."""
 
 from __future__ import annotations
 
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dozer_drake.model.cutting import cut_depth, cutting_force
-from dozer_drake.scenario import SoilParams
+from dozer_drake.parameters import SoilParams
+from dozer_drake.scenario import GroundProfile
 
 
 class SoilCuttingLoad(LeafSystem):
-    """The soil's cutting force on the blade edge (`cutting_force` at the depth of `cut_depth`).
+    """The soil's cutting force on the blade edge (`cutting_force` at the depth of `cut_depth`
+    below the original `ground`).
 
     Feed its edge_force to EdgeForceToGeneralized in place of the constant edge load. Both
     outputs depend directly on the inputs; the edge position comes from the plant's state, which
@@ -25,9 +28,9 @@ class SoilCuttingLoad(LeafSystem):
       cut_depth: [depth] of the edge below the original ground (m).
     """
 
-    def __init__(self, params: SoilParams):
+    def __init__(self, params: SoilParams, ground: GroundProfile):
         super().__init__()
-        self._params = params
+        self._params, self._ground = params, ground
         self._edge_position = self.DeclareVectorInputPort("edge_position", 2)
         self._body_velocity = self.DeclareVectorInputPort("body_velocity", 3)
         self.DeclareVectorOutputPort("edge_force", 2, self._calc_force)
@@ -35,7 +38,7 @@ class SoilCuttingLoad(LeafSystem):
 
     def _depth(self, context) -> float:
         x, z = self._edge_position.Eval(context)
-        return float(cut_depth(self._params, x, z))
+        return float(cut_depth(self._ground, x, z))
 
     def _calc_force(self, context, output: BasicVector):
         speed = self._body_velocity.Eval(context)[0]

@@ -10,6 +10,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dozer_drake.model.ground import GroundGrid, cut_ground, predict_body_poses, suspension_rates
+from dozer_drake.parameters import UndercarriageParams
 from dozer_drake.reference import DesiredElevation
 from dozer_drake.systems.previewer import ReferencePreviewer
 
@@ -57,7 +58,8 @@ class TerrainBodyMotion(LeafSystem):
     def initialize(self, context, body_pose, body_velocity, edge_position) -> None:
         """Sets the body's [z, z_dot, pitch, pitch_dot] from its [x, z, pitch] pose and rates at
         t = 0 (x and x_dot are x0_m and speed_m_s; a scenario's come from
-        `Scenario.initial_conditions`) and remembers the edge's start [x, z] for the first cut."""
+        `build.scenario_physics.initial_conditions`) and remembers the edge's start [x, z] for
+        the first cut."""
         _, z, pitch = body_pose
         _, z_dot, pitch_dot = body_velocity
         context.SetContinuousState([z, z_dot, pitch, pitch_dot])
@@ -101,22 +103,27 @@ class TerrainPreviewer(ReferencePreviewer):
     """The terrain-aware previewer: the body's pose over the horizon is predicted from the ground
     already cut under the tracks' path (`predict_body_poses`), not extrapolated by eq. (17).
 
+    It predicts with the controller's own undercarriage (its tracks, and their natural
+    frequency and damping) on the ground grid of the TerrainBodyMotion it reads.
+
     Input ports (besides ReferencePreviewer's): ground: the ground heights on the grid (m),
     from TerrainBodyMotion.
     """
 
     def __init__(self, arm, desired: DesiredElevation, sample_time_s: float, horizon: int,
-                 ik_iterations: int, terrain: TerrainBodyMotion, measurement_age_s: float = 0.0,
-                 dead_time_s: float = 0.0):
-        self._terrain = terrain
+                 ik_iterations: int, grid: GroundGrid, undercarriage: UndercarriageParams,
+                 measurement_age_s: float = 0.0, dead_time_s: float = 0.0):
+        self.grid = grid
+        self.track_length_m = float(undercarriage.track_length_m)
+        self.frequency_rad_s = float(2 * np.pi * undercarriage.frequency_hz)
+        self.damping = float(undercarriage.damping)
         super().__init__(arm, desired, sample_time_s, horizon, ik_iterations, measurement_age_s,
                          dead_time_s)
-        self._ground = self.DeclareVectorInputPort("ground", terrain.grid.n)
+        self._ground = self.DeclareVectorInputPort("ground", grid.n)
 
     def predicted_poses(self, context, pose, velocity, offsets) -> np.ndarray:
-        terrain = self._terrain
         heights = self._ground.Eval(context)
         state = [pose[1], velocity[1], pose[2], velocity[2]]
-        return predict_body_poses(terrain.grid, heights, terrain.track_length_m,
-                                  terrain.frequency_rad_s, terrain.damping, state, pose[0],
+        return predict_body_poses(self.grid, heights, self.track_length_m,
+                                  self.frequency_rad_s, self.damping, state, pose[0],
                                   velocity[0], offsets)

@@ -1,11 +1,12 @@
-"""The NMPC's tracking cost, eq. (15), and its gradient: pure code shared by the numpy and the
-compiled backend (kept out of nmpc.py so that the compiled model needs no pydrake, and so that
-an edit of the controller does not drop the numba cache)."""
+"""The NMPC's tracking cost, eq. (15), and its gradient: pure code shared by the OCP
+(control.ocp, numpy) and the compiled model (model.compiled), which both see model/ (kept out
+of the controller so that the compiled model needs no pydrake, and so that an edit of the
+controller does not drop the numba cache)."""
 
 
 def tracking_cost_and_gradient(theta, theta_sensitivity, reference, inputs, error_weights,
                                input_weight, gradient):
-    """J of eq. (15) as NmpcProblem states it, from the predicted theta_1..theta_Np and their
+    """J of eq. (15) as control.ocp.Ocp states it, from the predicted theta_1..theta_Np and their
     derivatives d theta_k / d u_j; dJ/du is written into `gradient`. Plain loops, so that the
     compiled backend runs this same code (dozer_drake.model.compiled): numpy's small-array calls
     cost 10 us an evaluation, an eighth of the compiled rollout's own time."""
