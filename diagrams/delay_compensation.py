@@ -8,7 +8,7 @@ each with a 10 ms bus delay and a 20 ms valve dead time (the README's table).
 import argparse
 
 from dozer_drake.analysis.metrics import compute_metrics
-from dozer_drake.analysis.outputs import prepare_scenario
+from dozer_drake.loading import load_scenario
 from dozer_drake.simulation import simulate
 
 DELAYS = {"sensors.enabled": True, "delays.measurement_s": 0.01,
@@ -24,7 +24,7 @@ SENSORS = {"ideal": IDEAL, "realistic without biases": NO_BIAS, "realistic": {}}
 
 
 def world_error_mm(name: str, overrides: dict) -> tuple[float, float, float]:
-    metrics = compute_metrics(simulate(prepare_scenario(name, overrides=overrides)))
+    metrics = compute_metrics(simulate(load_scenario(name, overrides=overrides)))
     return (1e3 * metrics["world_error_max_m"], 1e3 * metrics["world_error_rms_m"],
             metrics["rollouts_mean"])
 

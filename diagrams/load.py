@@ -2,8 +2,9 @@
 
 The force is unknown to the NMPC (its model has tau_ext = 0). Same code path as
 `dozer-drake run load`: writes metrics.json, the figures, the time series, solves.csv and
-scenario.yaml into --out (default out/load). --solver snopt|ipopt overrides the scenario's
-solver; --meshcat also records meshcat.html.
+scenario.yaml into --out (default out/load). --solver NAME replaces the
+scenario's solver (by its short name, with that solver's defaults); --meshcat also records
+meshcat.html.
 """
 
 import sys

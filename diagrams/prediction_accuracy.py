@@ -1,5 +1,5 @@
 """Prints the NMPC prediction model's error against a fine integration for several RK4
-substep counts (what `nmpc.substeps` buys)."""
+substep counts (what `nmpc.model.substeps` buys)."""
 
 from dozer_drake.parameters import MachineParams
 from dozer_drake.model.prediction import substep_study

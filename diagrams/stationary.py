@@ -1,8 +1,9 @@
 """Paper scenario 1 (Sec. V, Fig. 5): body stationary, NMPC on a world elevation trajectory.
 
 Same code path as `dozer-drake run stationary`: writes metrics.json, the figures, the time
-series, solves.csv and scenario.yaml into --out (default out/stationary). --solver snopt|ipopt
-overrides the scenario's solver; --meshcat also records meshcat.html.
+series, solves.csv and scenario.yaml into --out (default out/stationary). --solver NAME
+replaces the scenario's solver (by its short name, with that solver's defaults); --meshcat
+also records meshcat.html.
 """
 
 import sys

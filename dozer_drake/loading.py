@@ -70,9 +70,6 @@ are keys of both: `nmpc.solver` and `nmpc.previewer` are old when their value is
 LAYOUT_DOCS = "see 'Scenario YAML' in the README"
 """Where the layout is documented, named at the end of a migration error."""
 
-_MISSING = object()
-
-
 def shipped_names(kind: str) -> list[str]:
     """Names of the shipped scenarios or studies (kind "scenario" or "study"): their file
     names in dozer_drake/scenarios/ or studies/ without .yaml."""
@@ -182,15 +179,15 @@ def check_layout(where: str, uses: list[str]) -> None:
                          f"{', '.join(uses)} ({LAYOUT_DOCS})")
 
 
-def _file_assignments(tree: dict) -> dict[str, object]:
-    """The old keys a scenario file's data holds, with their values."""
+def _file_assignments(tree: dict, prefix: str = "") -> dict[str, object]:
+    """The old keys a scenario file's data holds, with their values, in the file's order."""
     found = {}
-    for old in FLAT_LAYOUT:
-        node = tree
-        for key in old.split("."):
-            node = node.get(key, _MISSING) if isinstance(node, dict) else _MISSING
-        if node is not _MISSING:
-            found[old] = node
+    for key, value in tree.items():
+        path = f"{prefix}{key}"
+        if path in FLAT_LAYOUT:
+            found[path] = value
+        if isinstance(value, dict):
+            found.update(_file_assignments(value, f"{path}."))
     return found
 
 
@@ -219,7 +216,7 @@ def load_scenario(name_or_path: str | Path | None = None, *, data: str | None = 
     except ValueError as error:
         raise ValueError(f"{where}: {error}") from error
     if overrides:  # bad paths first, before the file's values
-        check_layout("the overrides", flat_layout_uses(overrides))
+        check_layout("override", flat_layout_uses(overrides))
         overrides_yaml(Scenario, overrides)
     try:
         scenario = yaml_load_typed(schema=Scenario, data=text)
@@ -249,7 +246,7 @@ def with_overrides(scenario: Scenario, overrides: dict[str, object] | None) -> S
     loaded one (schema and physics)."""
     if not overrides:
         return check_physics(validate_tree(copy.deepcopy(scenario)))
-    check_layout("the overrides", flat_layout_uses(overrides))
+    check_layout("override", flat_layout_uses(overrides))
     if scenario.model is None and any(path.startswith("model.") for path in overrides):
         # The model follows the plant: a change of one of its fields starts from the plant's.
         scenario = dataclasses.replace(scenario, model=copy.deepcopy(scenario.plant))

@@ -20,7 +20,8 @@ reference:
   at: [0.0, 0.1, 0.6]
   elevation_m: [0.03, 0.03, 0.0]
 nmpc:
-  deadline_ms: .inf  # the solvers' results compared, not the machine's load
+  timing:
+    deadline_ms: .inf  # the solvers' results compared, not the machine's load
 """
 
 REQUIRED = ("scenario", "config", "solve_ms_median", "solve_ms_p99", "solve_ms_max",
@@ -118,12 +119,20 @@ def test_ratios_also_count_against_the_fastest_of_ours_that_tracks_as_well():
 
 def test_scaling_fields_keep_the_weight_spread():
     base = bench.configured_scenario("trench", "drake-snopt").nmpc
+    problem = base.problem
     for horizon in (10, 20, 40):
         fields = bench.scaling_fields(horizon, 12, base)
-        assert fields["control_horizon"] == horizon // 2 and fields["substeps"] == 12
-        spread = fields["q_growth"] ** (horizon - 2)
-        assert spread == pytest.approx(base.q_growth ** (base.prediction_horizon - 2))
-    assert bench.scaling_fields(10, 6, base)["q_growth"] == pytest.approx(base.q_growth)
+        assert fields["problem.control_horizon"] == horizon // 2
+        assert fields["model.substeps"] == 12
+        spread = fields["problem.q_growth"] ** (horizon - 2)
+        assert spread == pytest.approx(problem.q_growth ** (problem.prediction_horizon - 2))
+    assert bench.scaling_fields(10, 6, base)["problem.q_growth"] == pytest.approx(
+        problem.q_growth)
+    # The fields apply where they say (paths below nmpc).
+    scaled = bench.configured_scenario("trench", "drake-snopt",
+                                       bench.scaling_fields(20, 12, base)).nmpc
+    assert (scaled.problem.prediction_horizon, scaled.problem.control_horizon,
+            scaled.model.substeps) == (20, 10, 12)
 
 
 def test_configurations_without_their_extra_are_skipped_by_name(monkeypatch):

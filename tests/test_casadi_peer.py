@@ -16,13 +16,16 @@ from dozer_drake.control.ocp import Ocp, OcpData, ShootingProblem  # noqa: E402
 from dozer_drake.systems.nmpc import NmpcController  # noqa: E402
 from dozer_drake.parameters import MachineParams  # noqa: E402
 from dozer_drake.model.prediction import ModelSmoothing, PredictionModel, model_state  # noqa: E402
-from dozer_drake.scenario import Nmpc  # noqa: E402
+from dozer_drake.control.backends import solver_settings  # noqa: E402
+from dozer_drake.nmpc_settings import Nmpc, TimingSettings  # noqa: E402
 
 P = MachineParams()
-SETTINGS = Nmpc(deadline_ms=math.inf)  # the solvers' results compared, not the machine's load
-SMOOTHING = ModelSmoothing(SETTINGS.friction_smoothing_m_s, SETTINGS.opening_smoothing)
+# The solvers' results compared, not the machine's load.
+SETTINGS = Nmpc(timing=TimingSettings(deadline_ms=math.inf))
+SMOOTHING = ModelSmoothing(SETTINGS.model.friction_smoothing_m_s,
+                           SETTINGS.model.opening_smoothing)
 JOINT_RANGE = physics.joint_range(P.arm, P.cylinder)
-NP, NC = SETTINGS.prediction_horizon, SETTINGS.control_horizon
+NP, NC = SETTINGS.problem.prediction_horizon, SETTINGS.problem.control_horizon
 MPA = 1e6
 
 # (theta, theta_dot, p_a [Pa], p_b [Pa], x_v, x_v_dot): lowering with the valve open, raising
@@ -42,14 +45,14 @@ PLANS = [np.array([0.6, 0.3, -0.2, 0.1, 0.9]), np.array([-1.0, -1.0, 0.5, 1.0, 1
 
 @pytest.fixture(scope="module")
 def numpy_model():
-    return PredictionModel(P, SETTINGS.sample_time_s, SETTINGS.substeps, SMOOTHING)
+    return PredictionModel(P, SETTINGS.timing.sample_time_s, SETTINGS.model.substeps, SMOOTHING)
 
 
 @pytest.fixture(scope="module")
 def ocp(numpy_model):
     """The peer backend, built from the Ocp and the numpy model's constants."""
-    return CasadiBackend(Ocp.from_settings(SETTINGS, JOINT_RANGE), numpy_model,
-                         dataclasses.replace(SETTINGS, solver="casadi-ipopt"))
+    return CasadiBackend(Ocp.from_settings(SETTINGS.problem, JOINT_RANGE), numpy_model,
+                         solver_settings("casadi-ipopt"))
 
 
 def _model_state(state):
@@ -80,7 +83,7 @@ def test_rollout_equals_numpy_model(ocp, numpy_model, state, plan_index, tau_ext
 def test_cost_equals_the_shooting_problem(ocp, numpy_model, state, plan_index):
     x0, plan = _model_state(state), PLANS[plan_index]
     reference = state[0] + np.linspace(-0.01, 0.02, NP)
-    problem = ShootingProblem(numpy_model, Ocp.from_settings(SETTINGS, JOINT_RANGE),
+    problem = ShootingProblem(numpy_model, Ocp.from_settings(SETTINGS.problem, JOINT_RANGE),
                               OcpData(x0, reference))
     expected = problem.cost(plan)
     got = float(ocp.cost_function(plan, x0, reference, 0.0, 0.0))
@@ -94,7 +97,8 @@ def test_solve_reaches_snopts_optimum():
     reference = state[0] - 0.004 * np.arange(1, NP + 1)
     previous_plan = np.zeros(NC)
     snopt = NmpcController(P, SETTINGS, JOINT_RANGE)
-    peer = NmpcController(P, dataclasses.replace(SETTINGS, solver="casadi-ipopt"), JOINT_RANGE)
+    peer = NmpcController(
+        P, dataclasses.replace(SETTINGS, solver=solver_settings("casadi-ipopt")), JOINT_RANGE)
     plan_snopt, record_snopt = snopt.solve(0.0, state, reference, 0.0, previous_plan)
     plan_peer, record_peer = peer.solve(0.0, state, reference, 0.0, previous_plan)
     assert record_snopt.success and record_peer.success, (record_snopt, record_peer)
@@ -121,8 +125,8 @@ def test_peer_solves_the_constrained_nlp_only_when_needed():
     reference = np.full(NP, theta0 + 0.02)
     for margin, needed in ((0.3, False), (0.004, True)):
         joint_range = (JOINT_RANGE[0], theta0 + margin)
-        peer = NmpcController(P, dataclasses.replace(SETTINGS, solver="casadi-ipopt"),
-                              joint_range)
+        peer = NmpcController(
+            P, dataclasses.replace(SETTINGS, solver=solver_settings("casadi-ipopt")), joint_range)
         snopt = NmpcController(P, SETTINGS, joint_range)
         plan_peer, record_peer = peer.solve(0.0, state, reference, 0.0, np.zeros(NC))
         plan_snopt, record_snopt = snopt.solve(0.0, state, reference, 0.0, np.zeros(NC))

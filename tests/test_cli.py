@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from dozer_drake import cli
+from dozer_drake.loading import load_scenario
+from dozer_drake.nmpc_settings import Ipopt
 from dozer_drake.reference import DesiredElevation
-from dozer_drake.scenario import load_scenario
 
 SHORT = """
 name: short
@@ -49,16 +50,17 @@ def test_run_writes_every_output(run_folder):
     assert all(key in metrics for key in REQUIRED_KEYS)
     assert metrics["solver"] == "ipopt" and metrics["scenario"] == "short"
     # The solver's options as given, from the run's own settings.
-    scenario = load_scenario(filename=str(run_folder / "scenario.yaml"))
+    scenario = load_scenario(run_folder / "scenario.yaml")
     ipopt = metrics["solver_options"]["Ipopt"]
-    assert ipopt["max_iter"] == scenario.nmpc.max_iterations
-    assert ipopt["tol"] == scenario.nmpc.optimality_tolerance
+    assert ipopt["max_iter"] == scenario.nmpc.solver.max_iterations
+    assert ipopt["tol"] == scenario.nmpc.solver.optimality_tolerance
     assert ipopt["hessian_approximation"] == "limited-memory"
 
 
 def test_written_scenario_runs_again_and_records_the_override(run_folder):
-    scenario = load_scenario(filename=str(run_folder / "scenario.yaml"))
-    assert scenario.nmpc.solver == "ipopt"
+    scenario = load_scenario(run_folder / "scenario.yaml")
+    assert scenario.nmpc.solver == Ipopt()  # --solver ipopt: IPOPT with its defaults
+    assert "solver: !Ipopt" in (run_folder / "scenario.yaml").read_text()
     assert scenario.duration_s == 1.0
 
 
@@ -66,7 +68,7 @@ def test_metrics_agree_with_the_written_timeseries(run_folder):
     """The world error recomputed here from the logged edge position and the written
     scenario's reference equals the metric."""
     metrics = json.loads((run_folder / "metrics.json").read_text())
-    scenario = load_scenario(filename=str(run_folder / "scenario.yaml"))
+    scenario = load_scenario(run_folder / "scenario.yaml")
     data = np.load(run_folder / "timeseries.npz")
     ref = scenario.reference
     desired = DesiredElevation(ref.domain, ref.at, ref.elevation_m)(data["time"])
@@ -105,10 +107,9 @@ def pd_scenario(tmp_path):
 
 
 def test_realtime_runs_no_faster_than_real_time_with_unchanged_results(pd_scenario):
-    from dozer_drake.analysis.outputs import resolve_scenario
     from dozer_drake.simulation import simulate
 
-    scenario = resolve_scenario(str(pd_scenario))
+    scenario = load_scenario(pd_scenario)
     fast, paced = simulate(scenario), simulate(scenario, realtime_rate=1.0)
     assert paced.wall_time_s >= 0.95 * scenario.duration_s
     for name, values in fast.logs.items():
@@ -136,11 +137,10 @@ def test_run_realtime_prints_the_meshcat_url_and_waits(pd_scenario, tmp_path, ca
 def test_graphviz_source_without_loggers_keeps_every_other_system_and_connection():
     from pydrake.systems.primitives import VectorLogSink
 
-    from dozer_drake.analysis.outputs import resolve_scenario
     from dozer_drake.analysis.visualization import graphviz_source
     from dozer_drake.diagram import build_diagram
 
-    diagram = build_diagram(resolve_scenario("trench"))
+    diagram = build_diagram(load_scenario("trench"))
     source = graphviz_source(diagram)
     assert "VectorLogSink" not in source and "name=log_" not in source
     loggers = [s for s in diagram.GetSystems() if isinstance(s, VectorLogSink)]

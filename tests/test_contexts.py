@@ -6,15 +6,14 @@ record), the load observer, the terrain-coupled body motion (the cut ground) and
 """
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
-from dozer_drake.analysis.outputs import resolve_scenario
 from dozer_drake.control.records import FIELD_NAMES, SolveLog
 from dozer_drake.diagram import SOLVE_LOG, build_diagram, logged_outputs, set_initial_state
+from dozer_drake.loading import load_scenario
 
 DURATION_S = 0.6
 CHUNK_S = 0.05
@@ -29,12 +28,9 @@ SOLVERS = ("snopt", "rti")
 
 
 def _scenarios(solver):
-    base = resolve_scenario("trench_terrain")
     # No deadline: runs compared bit for bit must not depend on how fast the machine is.
-    base = dataclasses.replace(base, duration_s=DURATION_S,
-                               estimator=dataclasses.replace(base.estimator, enabled=True),
-                               nmpc=dataclasses.replace(base.nmpc, deadline_ms=math.inf,
-                                                        solver=solver))
+    base = load_scenario("trench_terrain", solver=solver, overrides={
+        "duration_s": DURATION_S, "estimator.enabled": True, "nmpc.timing.deadline_ms": ".inf"})
     # The second run starts from other chamber pressures: another trajectory, same diagram.
     return base, dataclasses.replace(base, initial_pressure_a_pa=2.5e6)
 

@@ -1,7 +1,6 @@
-"""The NMPC's deadline (Nmpc.deadline_ms), the computation delay in the simulation
-(Nmpc.command_timing) and the real-time iteration backend (Nmpc.solver = "rti")."""
+"""The NMPC's deadline (nmpc.timing.deadline_ms), the computation delay in the simulation
+(nmpc.timing.command_timing) and the real-time iteration backend (nmpc.solver: !Rti)."""
 
-import dataclasses
 import math
 import time
 
@@ -20,38 +19,46 @@ from dozer_drake.control.records import DEADLINE, SolveLog
 from dozer_drake.control.rti_backend import PreparedIteration
 from dozer_drake.model import physics
 from dozer_drake.model.prediction import ModelSmoothing, PredictionModel
+from dozer_drake.nmpc_settings import Ipopt, Nmpc, Rti, Snopt, TimingSettings
 from dozer_drake.parameters import MachineParams
-from dozer_drake.scenario import Nmpc
 from dozer_drake.systems.nmpc import NmpcController
 
 P = MachineParams()
 SETTINGS = Nmpc()
-TS, NP, NC = SETTINGS.sample_time_s, SETTINGS.prediction_horizon, SETTINGS.control_horizon
+TS = SETTINGS.timing.sample_time_s
+NP, NC = SETTINGS.problem.prediction_horizon, SETTINGS.problem.control_horizon
 JOINT_RANGE = physics.joint_range(P.arm, P.cylinder)
-RTI = Nmpc(solver="rti", deadline_ms=math.inf)
+
+
+def nmpc(solver=None, **timing) -> Nmpc:
+    """The default NMPC with a solver variant (default Snopt) and these timing fields."""
+    return Nmpc(solver=solver or Snopt(), timing=TimingSettings(**timing))
+
+
+RTI = nmpc(Rti(), deadline_ms=math.inf)
 
 
 
 
 def _independent_model():
-    return PredictionModel(P, TS, SETTINGS.substeps,
-                           ModelSmoothing(SETTINGS.friction_smoothing_m_s,
-                                          SETTINGS.opening_smoothing))
+    model = SETTINGS.model
+    return PredictionModel(P, TS, model.substeps,
+                           ModelSmoothing(model.friction_smoothing_m_s, model.opening_smoothing))
 
 
 # --- Settings -----------------------------------------------------------------------------
 
 
 def test_deadline_defaults_to_half_the_sample_time_and_bad_values_are_named():
-    assert Nmpc().deadline_s == pytest.approx(0.5 * TS)
-    assert Nmpc(deadline_ms=7.0).deadline_s == pytest.approx(7e-3)
-    assert Nmpc(deadline_ms=math.inf).deadline_s == math.inf
-    with pytest.raises(ValueError, match=r"Nmpc.deadline_ms.*\(0, 40\] ms"):
-        Nmpc(deadline_ms=41.0)
-    with pytest.raises(ValueError, match="Nmpc.command_timing"):
-        Nmpc(command_timing="later")
-    with pytest.raises(ValueError, match="Nmpc.command_release_period_ms.*divisor"):
-        Nmpc(command_release_period_ms=0.3)
+    assert TimingSettings().deadline_s == pytest.approx(0.5 * TS)
+    assert TimingSettings(deadline_ms=7.0).deadline_s == pytest.approx(7e-3)
+    assert TimingSettings(deadline_ms=math.inf).deadline_s == math.inf
+    with pytest.raises(ValueError, match=r"TimingSettings.deadline_ms.*\(0, 40\] ms"):
+        TimingSettings(deadline_ms=41.0)
+    with pytest.raises(ValueError, match="TimingSettings.command_timing"):
+        TimingSettings(command_timing="later")
+    with pytest.raises(ValueError, match="TimingSettings.command_release_period_ms.*divisor"):
+        TimingSettings(command_release_period_ms=0.3)
 
 
 def test_delayed_reference_interpolates_and_extrapolates_linearly():
@@ -99,7 +106,7 @@ def _slow_rollouts(controller, monkeypatch):
     monkeypatch.setattr(controller.model, "rollout_with_sensitivity", slow)
 
 
-@pytest.mark.parametrize("solver", ["snopt", "ipopt"])
+@pytest.mark.parametrize("solver", [Snopt(), Ipopt()], ids=["snopt", "ipopt"])
 def test_a_short_deadline_is_honoured_and_applies_a_feasible_plan(solver, monkeypatch):
     """Blade-down steps with rollouts of 1 ms (a solve needs 7-30 of them) and a deadline of
     8 ms are stopped at the deadline, return within it (plus the wind-down tolerance and whatever time the process
@@ -107,7 +114,7 @@ def test_a_short_deadline_is_honoured_and_applies_a_feasible_plan(solver, monkey
     a plan in the box and the joint range no worse than the shifted plan (the best they
     evaluated), or the shifted plan itself."""
     deadline_ms = 8.0
-    settings = Nmpc(solver=solver, deadline_ms=deadline_ms)
+    settings = nmpc(solver, deadline_ms=deadline_ms)
     controller = NmpcController(P, settings, JOINT_RANGE)
     controller.solve(0.0, holding_state_pa(0.0), np.full(NP, 0.0), 0.0, np.zeros(NC))  # warm
     _slow_rollouts(controller, monkeypatch)
@@ -141,8 +148,8 @@ def test_a_short_deadline_is_honoured_and_applies_a_feasible_plan(solver, monkey
 def test_a_deadline_not_reached_changes_nothing():
     """A deadline not reached changes nothing: the plans equal those of no deadline at all,
     bit for bit."""
-    bounded = NmpcController(P, Nmpc(deadline_ms=1e3 * TS), JOINT_RANGE)
-    unbounded = NmpcController(P, Nmpc(deadline_ms=math.inf), JOINT_RANGE)
+    bounded = NmpcController(P, nmpc(deadline_ms=1e3 * TS), JOINT_RANGE)
+    unbounded = NmpcController(P, nmpc(deadline_ms=math.inf), JOINT_RANGE)
     state, reference = holding_state_pa(0.05), np.linspace(0.052, 0.07, NP)
     for controller in (bounded, unbounded):  # first solves (cold caches) out of the way
         controller.solve(0.0, state, reference, 0.0, np.zeros(NC))
@@ -155,7 +162,7 @@ def test_a_deadline_not_reached_changes_nothing():
 
 def test_deadline_before_the_first_rollout_applies_the_shifted_plan():
     """With no time for a single rollout the shifted plan is applied, and counted."""
-    controller = NmpcController(P, Nmpc(deadline_ms=1e-3 * DEADLINE_RESERVE_S * 1e3 * 0.5),
+    controller = NmpcController(P, nmpc(deadline_ms=1e-3 * DEADLINE_RESERVE_S * 1e3 * 0.5),
                                 JOINT_RANGE)
     previous = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
     plan, record = controller.solve(0.0, holding_state_pa(0.05), np.full(NP, 0.06), 0.0,
@@ -169,7 +176,7 @@ def test_deadline_before_the_first_rollout_applies_the_shifted_plan():
 
 def _gauss_newton_step_by_numpy(x0, reference, plan):
     """-H^-1 g of the cost of eq. (15) at `plan`, from an independent model's rollout."""
-    settings, model = SETTINGS, _independent_model()
+    settings, model = SETTINGS.problem, _independent_model()
     states, sens = model.rollout_with_sensitivity(x0, plan, NP)
     theta, s = states[:, 0], sens[:, 0, :]
     k = np.arange(1, NP + 1)
@@ -184,7 +191,7 @@ def _gauss_newton_step_by_numpy(x0, reference, plan):
 
 @pytest.mark.parametrize("qp_solver", ["osqp", "clarabel"])
 def test_rti_qp_step_is_the_gauss_newton_step_when_no_bound_is_active(qp_solver):
-    backend_owner = NmpcController(P, dataclasses.replace(RTI, qp_solver=qp_solver),
+    backend_owner = NmpcController(P, nmpc(Rti(qp_solver=qp_solver), deadline_ms=math.inf),
                                    JOINT_RANGE)
     x0 = to_model(holding_state_pa(0.05))
     reference = np.linspace(0.0503, 0.052, NP)  # a small step: no input reaches the box
@@ -225,7 +232,7 @@ def test_rti_respects_the_box_and_the_linearised_joint_range():
 def test_rti_closed_loop_on_the_prediction_model_converges(line_search):
     """As the SNOPT closed-loop test: the prediction model as the plant, a step of 0.02 rad;
     one Gauss-Newton QP per sample must remove it (below 1e-4 rad from 1 s on)."""
-    controller = NmpcController(P, dataclasses.replace(RTI, rti_line_search=line_search),
+    controller = NmpcController(P, nmpc(Rti(line_search=line_search), deadline_ms=math.inf),
                                 JOINT_RANGE)
     plant = _independent_model()
     theta0 = 0.05
@@ -400,7 +407,7 @@ def _timing_diagram(settings, log_period):
 
 
 def test_next_sample_applies_each_command_exactly_one_sample_later():
-    solves, times, values = _timing_diagram(Nmpc(command_timing="next_sample"), 0.005)
+    solves, times, values = _timing_diagram(nmpc(command_timing="next_sample"), 0.005)
     assert len(solves) == 6 and all(r.delay_ms == pytest.approx(1e3 * TS) for r in solves)
     for t, value in zip(times, values, strict=True):
         # A publish at t sees the value held before an update at t: the command of the solve
@@ -413,7 +420,7 @@ def test_next_sample_applies_each_command_exactly_one_sample_later():
 
 def test_measured_applies_each_command_at_its_solve_time_plus_the_wall_time():
     period_ms = 1.0
-    settings = Nmpc(command_timing="measured", command_release_period_ms=period_ms)
+    settings = nmpc(command_timing="measured", command_release_period_ms=period_ms)
     solves, times, values = _timing_diagram(settings, 0.0001)
     assert len(solves) == 6
     for record in solves:
@@ -481,7 +488,8 @@ def test_preparation_metrics_summarise_the_records():
     from dozer_drake.control.records import SolveRecord
 
     def record(k, preparation_ms, prepared):
-        return SolveRecord(k * TS, 0.3, True, "kSolutionFound", 0, 1.0, 0.1, False,
+        return SolveRecord(time_s=k * TS, wall_ms=0.3, success=True, status="kSolutionFound",
+                           cost_evaluations=0, cost=1.0, command=0.1, fallback=False,
                            preparation_ms=preparation_ms, prepared=prepared,
                            preparation_rollouts=2 + k % 2).to_vector()
 

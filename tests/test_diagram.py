@@ -5,17 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from dozer_drake.model import physics
+from dozer_drake.build.scenario_physics import check_physics
 from dozer_drake.diagram import LOGGED_OUTPUTS, build_diagram, edge_load_trajectory
+from dozer_drake.loading import load_scenario
+from dozer_drake.model import physics
 from dozer_drake.parameters import MachineParams
-from dozer_drake.scenario import (
-    BodyMotion,
-    EdgeLoad,
-    Scenario,
-    TestLaw,
-    dump_scenario,
-    load_scenario,
-)
+from dozer_drake.scenario import BodyMotion, EdgeLoad, Scenario, TestLaw, dump_scenario
 from dozer_drake.simulation import simulate
 
 SUBSYSTEMS = ("body_motion", "body_driver", "valve", "hydraulics", "plant", "scene_graph",
@@ -188,7 +183,7 @@ def test_scenario_yaml_file_round_trip(tmp_path):
     scenario = Scenario(name="file", duration_s=1.5)
     path = tmp_path / "scenario.yaml"
     path.write_text(dump_scenario(scenario))
-    loaded = load_scenario(filename=str(path))
+    loaded = load_scenario(path)
     assert loaded.name == "file" and loaded.duration_s == 1.5
     assert loaded.plant == MachineParams()
 
@@ -211,8 +206,11 @@ def test_initial_pressure_whose_hold_exceeds_relief_is_refused():
     params = MachineParams()
     _, p_b = physics.holding_pressures(params.arm, params.cylinder, 0.05, 15.0e6)
     assert p_b > params.cylinder.relief_pressure_pa  # by eq. (11) with the hand areas: 28.6 MPa
+    scenario = Scenario(initial_theta1_rad=0.05, initial_pressure_a_pa=15.0e6)  # schema: valid
     with pytest.raises(ValueError, match=r"Scenario\.initial_pressure_a_pa"):
-        Scenario(initial_theta1_rad=0.05, initial_pressure_a_pa=15.0e6)
+        check_physics(scenario)
+    with pytest.raises(ValueError, match=r"Scenario\.initial_pressure_a_pa"):
+        build_diagram(scenario)  # the factory checks a scenario that was never loaded
 
 
 def test_negative_duration_raises_naming_the_field():

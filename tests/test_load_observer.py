@@ -20,12 +20,13 @@ from dozer_drake.diagram import body_motion_source
 from dozer_drake.systems.load_observer import LoadObserver
 from dozer_drake.parameters import MachineParams
 from dozer_drake.systems.plant import named_state, velocity_indices
-from dozer_drake.scenario import BodyMotion, EdgeLoad, Estimator, Nmpc, Reference, Scenario
+from dozer_drake.nmpc_settings import PredictionModelSettings
+from dozer_drake.scenario import BodyMotion, EdgeLoad, Estimator, Reference, Scenario
 from dozer_drake.simulation import simulate
 
 P = MachineParams()
 ARM, CYL = P.arm, P.cylinder
-NMPC_SMOOTHING_M_S = Nmpc().friction_smoothing_m_s  # the prediction model's friction band
+NMPC_SMOOTHING_M_S = PredictionModelSettings().friction_smoothing_m_s  # the prediction model's friction band
 PLANT_SMOOTHING_M_S = CYL.friction_regularization_m_s
 LOAD_N = 2.0e4
 LOAD_TORQUE_NM = 67.0e3  # 20 kN at the edge's 3.35 m lever near theta1 = 0

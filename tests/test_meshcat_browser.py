@@ -11,7 +11,8 @@ import pytest
 from matplotlib.colors import rgb_to_hsv
 from matplotlib.image import imread
 
-from dozer_drake.analysis.outputs import prepare_scenario, run_to_folder
+from dozer_drake.analysis.outputs import run_to_folder
+from dozer_drake.loading import load_scenario
 
 CHROMIUM = shutil.which("chromium")
 pytestmark = pytest.mark.skipif(
@@ -50,7 +51,7 @@ def masks(image: np.ndarray) -> dict[str, np.ndarray]:
 @pytest.fixture(scope="module")
 def screenshots(tmp_path_factory):
     folder = tmp_path_factory.mktemp("browser")
-    scenario = prepare_scenario("trench", overrides={"duration_s": DURATION_S})
+    scenario = load_scenario("trench", overrides={"duration_s": DURATION_S})
     run = run_to_folder(scenario, folder / "run", use_meshcat=True)
     html = run.out_dir / "meshcat.html"
     return [masks(screenshot(html, t, folder / f"t{t}.png", folder / f"profile{t}"))

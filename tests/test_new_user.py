@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from dozer_drake import cli
-from dozer_drake.scenario import load_scenario
+from dozer_drake.loading import load_scenario
 
 
 def _one_line_error(argv, capsys) -> str:
@@ -24,9 +24,15 @@ def _one_line_error(argv, capsys) -> str:
     ("# only a comment\n", "is empty"),
     (b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe", "not a UTF-8 text"),
     ("- 1\n- 2\n", "must be a mapping"),
-    ("nmpc:\n  solvr: snopt\n", "unknown key 'solvr' in section 'nmpc'; did you mean 'solver'"),
-    ("nmpx:\n  solver: snopt\n", "unknown key 'nmpx' in the scenario's top level; did you mean "
-                                 "'nmpc'"),
+    ("nmpc:\n  solvr: !Snopt {}\n", "unknown key 'solvr' in section 'nmpc'; did you mean "
+                                    "'solver'"),
+    ("nmpx:\n  solver: !Snopt {}\n", "unknown key 'nmpx' in the scenario's top level; did you "
+                                     "mean 'nmpc'"),
+    ("nmpc:\n  solver: !Snopt {iterations: 3}\n", "unknown key 'iterations' in section "
+                                                  "'nmpc.solver' (!Snopt); it is a field of "
+                                                  "!Rti, not of !Snopt"),
+    ("nmpc:\n  sample_time_s: 0.02\n", "uses the flat layout of dozer_drake < 0.2: "
+                                       "nmpc.sample_time_s -> nmpc.timing.sample_time_s"),
     ("plant:\n  arm:\n    mass_kgs: 3000\n", "section 'plant.arm'; did you mean 'mass_kg'"),
     ("name: [unclosed\n", "is not valid YAML"),
 ])
@@ -49,10 +55,14 @@ def test_a_directory_or_a_missing_file_is_named_for_what_it_is(tmp_path, capsys)
 
 
 @pytest.mark.parametrize("assignment, expected", [
-    ("nmpc.q_wieght=20", "did you mean 'q_weight'"),
-    ("nmpc.q_weight=-1", "Nmpc.q_weight = -1.0 is invalid"),
-    ("nmpc.q_weight=abc", "Nmpc.q_weight = 'abc' has the wrong type"),
+    ("nmpc.problem.q_wieght=20", "did you mean 'q_weight'"),
+    ("nmpc.problem.q_weight=-1", "OcpSettings.q_weight = -1.0 is invalid"),
+    ("nmpc.problem.q_weight=abc", "OcpSettings.q_weight = 'abc' has the wrong type"),
     ("nmpc=3", "names a section, not a field"),
+    ("nmpc.q_weight=20", "override uses the flat layout of dozer_drake < 0.2: "
+                         "nmpc.q_weight -> nmpc.problem.q_weight"),
+    ("nmpc.solver.iterations=2", "unknown key 'iterations' in section 'nmpc.solver' (!Snopt); "
+                                 "it is a field of !Rti, not of !Snopt"),
     ("q_weight", "expected PATH=VALUE"),
 ])
 def test_bad_overrides_get_one_line(capsys, assignment, expected):
@@ -61,12 +71,14 @@ def test_bad_overrides_get_one_line(capsys, assignment, expected):
 
 
 def test_overrides_are_validated_and_applied_like_the_file():
-    scenario = load_scenario(filename=None, data="name: x\nnmpc:\n  q_weight: 5.0\n",
-                             overrides={"nmpc.q_weight": "20", "body_motion.speed_m_s": 1.5,
+    scenario = load_scenario(data="name: x\nnmpc:\n  problem:\n    q_weight: 5.0\n",
+                             overrides={"nmpc.problem.q_weight": "20",
+                                        "body_motion.speed_m_s": 1.5,
                                         "plant.arm.mass_kg": "3.3e3"})
-    assert scenario.nmpc.q_weight == 20.0 and scenario.body_motion.speed_m_s == 1.5
+    problem = scenario.nmpc.problem
+    assert problem.q_weight == 20.0 and scenario.body_motion.speed_m_s == 1.5
     assert scenario.plant.arm.mass_kg == 3300.0  # YAML 1.2 floats, as Drake reads the file
-    assert scenario.nmpc.r_weight == 2.0e-4  # the rest untouched
+    assert problem.r_weight == 2.0e-4  # the rest untouched
 
 
 def test_a_reference_without_a_controller_runs_the_nmpc():
@@ -78,7 +90,7 @@ def test_a_reference_without_a_controller_runs_the_nmpc():
 @pytest.mark.parametrize("text, field", [
     ("controller: test_law\nreference:\n  elevation_m: [0.05]\n", "Scenario.reference"),
     ("test_law:\n  theta1_rad: [0.05]\n", "Scenario.test_law"),
-    ("controller: test_law\nnmpc:\n  q_weight: 20.0\n", "Scenario.nmpc"),
+    ("controller: test_law\nnmpc:\n  problem: {q_weight: 20.0}\n", "Scenario.nmpc"),
 ])
 def test_a_section_the_controller_ignores_is_refused(text, field):
     with pytest.raises(ValueError, match=field):
@@ -94,11 +106,17 @@ def test_casadi_peer_without_the_extra_names_the_extra(monkeypatch, capsys):
 
 
 def test_solver_choices_match_what_the_yaml_accepts():
-    from dozer_drake.control.backends import SOLVERS
-    from dozer_drake.scenario import Nmpc
+    """Every --solver name is a settings variant that loads from YAML by its tag and names
+    itself back."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from dozer_drake.control.backends import SOLVERS, solver_name, solver_settings
+    from dozer_drake.nmpc_settings import Nmpc
 
     for solver in SOLVERS:
-        assert Nmpc(solver=solver).solver == solver
+        text = yaml_dump_typed(Nmpc(solver=solver_settings(solver)))
+        assert solver_name(load_scenario(data=f"nmpc:\n  {text.replace(chr(10), chr(10) + '  ')}")
+                           .nmpc.solver) == solver
     parser = cli.build_parser()
     run = next(a for a in parser._subparsers._group_actions[0].choices["run"]._actions
                if a.dest == "solver")

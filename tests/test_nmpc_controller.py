@@ -20,13 +20,14 @@ from dozer_drake.model import physics
 from dozer_drake.systems.nmpc import NmpcController
 from dozer_drake.parameters import MachineParams
 from dozer_drake.model.prediction import ModelSmoothing, PredictionModel
-from dozer_drake.scenario import Nmpc
+from dozer_drake.nmpc_settings import Nmpc, Snopt, TimingSettings
 
 P = MachineParams()
-SETTINGS = Nmpc(deadline_ms=math.inf)
+SETTINGS = Nmpc(timing=TimingSettings(deadline_ms=math.inf))
 """No deadline: these tests check what the solver finds, which a wall-clock deadline would
 make depend on the machine's load (tests/test_deadline_and_rti.py tests the deadline)."""
-TS, NP, NC = SETTINGS.sample_time_s, SETTINGS.prediction_horizon, SETTINGS.control_horizon
+TS = SETTINGS.timing.sample_time_s
+NP, NC = SETTINGS.problem.prediction_horizon, SETTINGS.problem.control_horizon
 JOINT_RANGE = physics.joint_range(P.arm, P.cylinder)
 
 
@@ -35,11 +36,17 @@ def controller():
     return NmpcController(P, SETTINGS, JOINT_RANGE)
 
 
+def _with(part: str, **fields) -> Nmpc:
+    """SETTINGS with these fields of one of its parts (problem, model, timing, solver)."""
+    return dataclasses.replace(SETTINGS, **{part: dataclasses.replace(getattr(SETTINGS, part),
+                                                                      **fields)})
+
+
 def _independent_model(settings=SETTINGS):
     """A prediction model built here with the controller's settings (not the controller's own)."""
-    return PredictionModel(P, settings.sample_time_s, settings.substeps,
-                           ModelSmoothing(settings.friction_smoothing_m_s,
-                                          settings.opening_smoothing))
+    model = settings.model
+    return PredictionModel(P, settings.timing.sample_time_s, model.substeps,
+                           ModelSmoothing(model.friction_smoothing_m_s, model.opening_smoothing))
 
 
 
@@ -59,23 +66,23 @@ PROBLEMS = [
 def _eq_15_by_hand(settings, x0, reference, inputs):
     """J_R of eq. (15) from a rollout: Q 2^(k-1) for k = 1..Np-1, W at Np, R on u_{n-1} - u_n
     for n = 1..Nc (u_Nc = u_{Nc-1}, held), all times cost_scale."""
-    theta = _independent_model(settings).rollout(x0, inputs, settings.prediction_horizon)[:, 0]
+    problem = settings.problem
+    theta = _independent_model(settings).rollout(x0, inputs, problem.prediction_horizon)[:, 0]
     total = 0.0
-    for k in range(1, settings.prediction_horizon):
-        total += settings.q_weight * 2.0 ** (k - 1) * (reference[k - 1] - theta[k - 1]) ** 2
-    total += settings.w_weight * (reference[-1] - theta[-1]) ** 2
+    for k in range(1, problem.prediction_horizon):
+        total += problem.q_weight * 2.0 ** (k - 1) * (reference[k - 1] - theta[k - 1]) ** 2
+    total += problem.w_weight * (reference[-1] - theta[-1]) ** 2
     held = list(inputs) + [inputs[-1]]
-    for n in range(1, settings.control_horizon + 1):
-        total += settings.r_weight * (held[n - 1] - held[n]) ** 2
-    return settings.cost_scale * total
+    for n in range(1, problem.control_horizon + 1):
+        total += problem.r_weight * (held[n - 1] - held[n]) ** 2
+    return problem.cost_scale * total
 
 
 @pytest.mark.parametrize("name, x0, reference, inputs", PROBLEMS, ids=[p[0] for p in PROBLEMS])
 def test_cost_is_eq_15(name, x0, reference, inputs):
     # Weights set apart from each other (and R large enough to matter) so that a swapped or
     # misplaced weight shows.
-    settings = dataclasses.replace(SETTINGS, q_weight=7.0, w_weight=93.0, r_weight=0.37,
-                                   cost_scale=25.0)
+    settings = _with("problem", q_weight=7.0, w_weight=93.0, r_weight=0.37, cost_scale=25.0)
     problem = NmpcController(P, settings, JOINT_RANGE).problem_at(x0, reference)
     expected = _eq_15_by_hand(settings, x0, reference, inputs)
     # The controller's model may be the compiled backend: same operations, rounding apart.
@@ -177,7 +184,7 @@ def test_joint_range_constraint_when_needed_solves_as_always(upper_margin_rad, c
     state, reference = holding_state_pa(theta0), np.full(NP, theta0 + 0.02)
     plans = {}
     for mode in ("when_needed", "always"):
-        settings = dataclasses.replace(SETTINGS, joint_range_constraint=mode)
+        settings = _with("problem", joint_range_constraint=mode)
         plans[mode], record = NmpcController(P, settings, joint_range).solve(
             0.0, state, reference, 0.0, np.zeros(NC))
         assert record.success
@@ -212,7 +219,7 @@ def test_preconditioner_refresh_keeps_the_solution(name, x0, reference, inputs):
     non-convex problem's local minima is reached.)"""
     solutions, solves = [], []
     for refresh in (0, 3):
-        settings = dataclasses.replace(SETTINGS, preconditioner_refresh_iterations=refresh)
+        settings = _with("solver", preconditioner_refresh_iterations=refresh)
         controller = NmpcController(P, settings, JOINT_RANGE)
         counting = _CountingSolver(controller.backend._solver)
         controller.backend._solver = counting
@@ -251,11 +258,11 @@ def test_gauss_newton_warm_start_lowers_the_cost_inside_the_box(name, x0, refere
 
 
 def test_compiled_tracking_cost_equals_the_python_one_and_numpy_algebra():
-    """The compiled twin runs the same loops as nmpc.tracking_cost_and_gradient; both equal
+    """The compiled twin runs the same loops as model.tracking_cost_and_gradient; both equal
     the cost and gradient written in matrix form, J = e^T W e + R |D u|^2 with e = ref -
     theta, dJ/du = -2 S^T W e + 2 R D^T D u."""
     from dozer_drake.model.compiled import compiled_tracking_cost
-    from dozer_drake.control.tracking_cost import tracking_cost_and_gradient
+    from dozer_drake.model.tracking_cost import tracking_cost_and_gradient
 
     rng = np.random.default_rng(3)
     theta, reference = rng.normal(size=NP), rng.normal(size=NP)
@@ -280,7 +287,7 @@ def test_numpy_backend_solves_like_the_compiled_one():
     state, reference = holding_state_pa(theta0), np.linspace(theta0, theta0 - 0.01, NP)
     plans = []
     for backend in ("numba", "numpy"):
-        settings = dataclasses.replace(SETTINGS, model_backend=backend)
+        settings = _with("model", backend=backend)
         plan, record = NmpcController(P, settings, JOINT_RANGE).solve(
             0.0, state, reference, 0.0, np.zeros(NC))
         assert record.success
@@ -341,7 +348,7 @@ def test_unconverged_solve_never_applies_a_worse_plan_than_the_shifted_one():
     """One SNOPT major iteration cannot converge a 0.05 rad step: the solve reports failure,
     and the plan applied is its iterate only if that is cheaper than the shifted previous plan
     (inexact), else the shifted plan itself (fallback)."""
-    settings = dataclasses.replace(SETTINGS, max_iterations=1)
+    settings = _with("solver", max_iterations=1)
     controller = NmpcController(P, settings, JOINT_RANGE)
     theta0 = 0.05
     state, reference = holding_state_pa(theta0), np.full(NP, theta0 + 0.05)
@@ -471,7 +478,7 @@ def test_zero_order_hold_with_a_moving_reference():
 def test_iteration_limited_solve_applies_an_improving_plan():
     """With SNOPT stopped after two major iterations, the plan it reached is applied when it
     is feasible and cheaper than the warm start (inexact), and otherwise the shifted plan."""
-    settings = Nmpc(max_iterations=2, deadline_ms=math.inf)
+    settings = Nmpc(solver=Snopt(max_iterations=2), timing=TimingSettings(deadline_ms=math.inf))
     limited = NmpcController(P, settings, JOINT_RANGE)
     theta0 = 0.05
     state = holding_state_pa(theta0)

@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from dozer_drake.build.scenario_physics import check_machine
 from dozer_drake.parameters import (
     ArmParams,
     CylinderParams,
@@ -116,14 +117,17 @@ def test_opening_table_must_span_zero_to_one_and_start_closed():
 def test_stroke_too_short_for_working_range_raises_naming_stroke():
     # The working range [-0.2, 0.3] rad needs the cylinder to span [1.545, 2.682] m (eq. 3 by
     # hand: sqrt(2.3^2 + 3.1^2 - 2*2.3*3.1*cos(0.8 - theta))); 1.5 + 0.5 m does not.
-    with pytest.raises(ValueError, match=r"CylinderParams\.stroke_m"):
-        MachineParams(cylinder=CylinderParams(stroke_m=0.5))
+    short = MachineParams(cylinder=CylinderParams(stroke_m=0.5))  # the data alone is valid
+    with pytest.raises(ValueError, match=r"plant\.cylinder\.stroke_m \(CylinderParams\.stroke_m\)"
+                                         r".*\[1\.545, 2\.682\] m"):
+        check_machine(short)
 
 
 def test_closed_length_longer_than_shortest_needed_raises():
     # A cylinder that is already 1.6 m long when retracted cannot reach theta = 0.3 (1.545 m).
-    with pytest.raises(ValueError, match=r"CylinderParams\.stroke_m"):
-        MachineParams(cylinder=CylinderParams(closed_length_m=1.6, stroke_m=1.1))
+    with pytest.raises(ValueError, match=r"model\.cylinder\.stroke_m"):
+        check_machine(MachineParams(cylinder=CylinderParams(closed_length_m=1.6, stroke_m=1.1)),
+                      "model")
 
 
 def test_rod_not_thinner_than_bore_raises():
@@ -154,5 +158,6 @@ def test_replace_revalidates():
     params = MachineParams()
     changed = params.replace(arm=ArmParams(mass_kg=3100.0))
     assert changed.arm.mass_kg == 3100.0 and params.arm.mass_kg == 3200.0
-    with pytest.raises(ValueError, match=r"CylinderParams\.stroke_m"):
-        params.replace(cylinder=CylinderParams(stroke_m=0.5))
+    # Closed length + stroke beyond l11 + l12 = 5.4 m: the geometry cannot stretch that far.
+    with pytest.raises(ValueError, match=r"CylinderParams\.stroke_m.*5\.400 m"):
+        params.replace(cylinder=CylinderParams(stroke_m=4.0))

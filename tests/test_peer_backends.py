@@ -18,13 +18,14 @@ from dozer_drake.control.ocp import Ocp, OcpData, ShootingProblem  # noqa: E402
 from dozer_drake.model import physics  # noqa: E402
 from dozer_drake.model.prediction import ModelSmoothing, PredictionModel, model_state  # noqa: E402
 from dozer_drake.parameters import MachineParams  # noqa: E402
-from dozer_drake.scenario import Nmpc  # noqa: E402
+from dozer_drake.nmpc_settings import Nmpc, TimingSettings  # noqa: E402
 from dozer_drake.systems.nmpc import NmpcController  # noqa: E402
 
 P = MachineParams()
-SETTINGS = Nmpc(deadline_ms=float("inf"))  # the solvers compared, not the machine's load
+# The solvers compared, not the machine's load.
+SETTINGS = Nmpc(timing=TimingSettings(deadline_ms=float("inf")))
 JOINT_RANGE = physics.joint_range(P.arm, P.cylinder)
-NP, NC = SETTINGS.prediction_horizon, SETTINGS.control_horizon
+NP, NC = SETTINGS.problem.prediction_horizon, SETTINGS.problem.control_horizon
 # Lowering with the valve open (outside the deadband), asked to keep lowering at 0.1 rad/s: an
 # interior optimum both solvers must find.
 LOWERING = np.array([0.02, -0.05, 2.0e6, 8.0e6, 0.45, 1.5])
@@ -33,9 +34,16 @@ LOWERING_REFERENCE = LOWERING[0] - 0.004 * np.arange(1, NP + 1)
 
 @pytest.fixture(scope="module")
 def numpy_model():
-    smoothing = ModelSmoothing(SETTINGS.friction_smoothing_m_s, SETTINGS.opening_smoothing,
-                               SETTINGS.limit_valve_smoothing_pa)
-    return PredictionModel(P, SETTINGS.sample_time_s, SETTINGS.substeps, smoothing)
+    model = SETTINGS.model
+    smoothing = ModelSmoothing(model.friction_smoothing_m_s, model.opening_smoothing,
+                               model.limit_valve_smoothing_pa)
+    return PredictionModel(P, SETTINGS.timing.sample_time_s, model.substeps, smoothing)
+
+
+def _with_solver(name: str, **problem) -> Nmpc:
+    """SETTINGS with the solver of that short name and these OcpSettings fields."""
+    return dataclasses.replace(SETTINGS, solver=backends.solver_settings(name),
+                               problem=dataclasses.replace(SETTINGS.problem, **problem))
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +58,8 @@ def snopt_solution():
 def test_cost_equals_the_shooting_problem_at_random_plans(numpy_model, variant):
     """casadi-ipopt is checked in test_casadi_peer.py; here the MX graphs and the compiled
     functions, at random plans, states near the shipped scenarios' and a nonzero load."""
-    ocp = Ocp.from_settings(SETTINGS, JOINT_RANGE)
-    backend = CasadiBackend(ocp, numpy_model, dataclasses.replace(SETTINGS, solver=variant))
+    ocp = Ocp.from_settings(SETTINGS.problem, JOINT_RANGE)
+    backend = CasadiBackend(ocp, numpy_model, backends.solver_settings(variant))
     rng = np.random.default_rng(11)
     for _ in range(4):
         state = LOWERING + rng.normal(0.0, 1.0, 6) * [0.02, 0.02, 0.3e6, 0.3e6, 0.1, 0.2]
@@ -74,9 +82,8 @@ def test_cost_equals_the_shooting_problem_at_random_plans(numpy_model, variant):
 
 def test_gauss_newton_jacobian_matches_finite_differences(numpy_model):
     """dr/du from the forward sensitivities against central differences of r."""
-    ocp = Ocp.from_settings(SETTINGS, JOINT_RANGE)
-    backend = CasadiBackend(ocp, numpy_model, dataclasses.replace(SETTINGS,
-                                                                  solver="casadi-sqp-gn"))
+    ocp = Ocp.from_settings(SETTINGS.problem, JOINT_RANGE)
+    backend = CasadiBackend(ocp, numpy_model, backends.solver_settings("casadi-sqp-gn"))
     x0, plan = model_state(*LOWERING), np.array([0.6, 0.3, -0.2, 0.1, 0.9])
     args = (x0, LOWERING_REFERENCE, 1e4, 0.02)
     _, jacobian, _, _ = (np.asarray(v) for v in backend._linearisation(plan, *args))
@@ -92,7 +99,7 @@ def test_gauss_newton_jacobian_matches_finite_differences(numpy_model):
 @pytest.mark.parametrize("variant", [v for v in VARIANTS if v != "casadi-ipopt"])
 def test_casadi_variant_reaches_snopts_plan(snopt_solution, variant):
     plan_snopt, record_snopt = snopt_solution
-    peer = NmpcController(P, dataclasses.replace(SETTINGS, solver=variant), JOINT_RANGE)
+    peer = NmpcController(P, _with_solver(variant), JOINT_RANGE)
     plan, record = peer.solve(0.0, LOWERING, LOWERING_REFERENCE, 0.0, np.zeros(NC))
     assert record.success and not record.fallback, record
     assert record.cost_evaluations > 0  # the solver's iterations
@@ -108,8 +115,7 @@ def test_acados_reaches_snopts_plan(snopt_solution, solver):
     the same OCP is a fixed point of that step, so one RTI call from it stays there."""
     pytest.importorskip("acados")
     plan_snopt, record_snopt = snopt_solution
-    settings = dataclasses.replace(SETTINGS, solver=solver, joint_range_constraint="always")
-    peer = NmpcController(P, settings, JOINT_RANGE)
+    peer = NmpcController(P, _with_solver(solver, joint_range_constraint="always"), JOINT_RANGE)
     assert peer.backend.build_time_s > 0
     problem = peer.problem_at(model_state(*LOWERING), LOWERING_REFERENCE)
     start = np.zeros(NC) if solver == "acados-sqp" else plan_snopt
@@ -128,15 +134,15 @@ def test_acados_reaches_snopts_plan(snopt_solution, solver):
 
 
 def test_acados_rti_feedback_phase_answers_the_measurement():
-    """acados's RTI split (acados-rti with Nmpc.rti_preparation): the preparation on the
+    """acados's RTI split (acados-rti with Acados.preparation): the preparation on the
     predicted state, then the feedback on a measured state that differs from it. In multiple
     shooting x0 is only a bound, so the feedback's plan is one RTI step at the measured x0
     linearised along the predicted trajectory: it must carry nearly all of the change from the
     RTI at the predicted state to the whole RTI at the measured one. A feedback whose token is
     not the one acados holds solves both phases itself."""
     pytest.importorskip("acados")
-    settings = dataclasses.replace(SETTINGS, solver="acados-rti", joint_range_constraint="always")
-    peer = NmpcController(P, settings, JOINT_RANGE)
+    peer = NmpcController(P, _with_solver("acados-rti", joint_range_constraint="always"),
+                          JOINT_RANGE)
     assert peer.backend.prepares
     x_hat, reference = to_model(holding_state_pa(0.05)), np.linspace(0.0505, 0.053, NP)
     measured = x_hat + np.array([2e-4, 2e-3, 0.1, -0.05, 2e-3, 0.0])
@@ -182,9 +188,10 @@ def _hide(monkeypatch, module: str):
     ("acados-sqp", "casadi", "acados")])
 def test_missing_extra_is_a_one_line_error(monkeypatch, numpy_model, solver, module, extra):
     _hide(monkeypatch, module)
-    settings = dataclasses.replace(SETTINGS, solver=solver)
+    settings = backends.solver_settings(solver)
     with pytest.raises(ValueError) as error:
-        backends.make_backend(settings, Ocp.from_settings(SETTINGS, JOINT_RANGE), numpy_model)
+        backends.make_backend(settings, Ocp.from_settings(SETTINGS.problem, JOINT_RANGE),
+                              numpy_model, SETTINGS.timing)
     message = str(error.value)
     assert "\n" not in message
     assert f"Nmpc.solver = {solver!r}" in message
@@ -192,10 +199,13 @@ def test_missing_extra_is_a_one_line_error(monkeypatch, numpy_model, solver, mod
 
 
 def test_solver_names_are_validated_from_the_backends():
+    """Each short name is its variant's, and back; an unknown name lists the known ones."""
     for name in backends.SOLVERS:
-        assert Nmpc(solver=name).solver == name
+        assert backends.solver_name(backends.solver_settings(name)) == name
+    assert backends.solver_settings("acados-sqp").nlp_solver == "sqp"
+    assert backends.solver_settings("casadi-sqp-gn-jit").method == "sqp-gn-jit"
     with pytest.raises(ValueError, match="Nmpc.solver.*acados-rti"):
-        Nmpc(solver="acados")
+        backends.solver_settings("acados")
 
 
 def test_acados_statuses_survive_the_record():
@@ -204,5 +214,6 @@ def test_acados_statuses_survive_the_record():
     from dozer_drake.control.records import SolveRecord
 
     for status in ACADOS_STATUS.values():
-        record = SolveRecord(0.0, 1.0, True, status, 1, 0.0, 0.0, False)
+        record = SolveRecord(time_s=0.0, wall_ms=1.0, success=True, status=status,
+                             cost_evaluations=1, cost=0.0, command=0.0, fallback=False)
         assert SolveRecord.from_vector(record.to_vector()).status == status

@@ -4,27 +4,26 @@ run's data (the Figure's line data, not pixels)."""
 import copy
 import csv
 import dataclasses
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from dozer_drake.analysis import plotting
-from dozer_drake.analysis.outputs import prepare_scenario, run_to_folder
+from dozer_drake.analysis.outputs import run_to_folder
+from dozer_drake.loading import load_scenario
 
 
 @pytest.fixture(scope="module")
 def trench(tmp_path_factory):
     """A short trench run: the body drives, the reference is in the space domain."""
-    scenario = prepare_scenario("trench", overrides={"duration_s": 1.5,
-                                                     "reference.at": [3.5, 4.5]})
+    scenario = load_scenario("trench", overrides={"duration_s": 1.5, "reference.at": [3.5, 4.5]})
     return run_to_folder(scenario, tmp_path_factory.mktemp("trench"))
 
 
 @pytest.fixture(scope="module")
 def stationary(tmp_path_factory):
     """A short stationary run: the body stands still, the reference is in the time domain."""
-    scenario = prepare_scenario("stationary", overrides={"duration_s": 1.0})
+    scenario = load_scenario("stationary", overrides={"duration_s": 1.0})
     return run_to_folder(scenario, tmp_path_factory.mktemp("stationary"))
 
 
@@ -52,12 +51,14 @@ def test_solve_time_figure_shows_solves_csv_against_the_sample_time(trench):
     np.testing.assert_array_equal(solves.get_ydata(), [float(r["wall_ms"]) for r in rows])
     (sample_time,) = _lines(fig, "sample time Ts")
     np.testing.assert_allclose(sample_time.get_ydata(), [40.0, 40.0])
-    assert not _lines(fig, "deadline") or getattr(trench.result.scenario.nmpc, "deadline_ms")
+    assert not _lines(fig, "deadline") or trench.result.scenario.nmpc.timing.deadline_ms
 
 
 def test_solve_time_figure_draws_the_deadline_when_the_scenario_has_one(trench):
     scenario = copy.copy(trench.result.scenario)
-    scenario.nmpc = SimpleNamespace(**vars(trench.result.scenario.nmpc) | {"deadline_ms": 25.0})
+    nmpc = trench.result.scenario.nmpc
+    scenario.nmpc = dataclasses.replace(nmpc, timing=dataclasses.replace(nmpc.timing,
+                                                                         deadline_ms=25.0))
     fig = plotting.solve_times_figure(dataclasses.replace(trench.result, scenario=scenario))
     (deadline,) = _lines(fig, "deadline")
     np.testing.assert_allclose(deadline.get_ydata(), [25.0, 25.0])

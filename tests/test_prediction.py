@@ -16,12 +16,14 @@ from dozer_drake.systems.hydraulics import CylinderHydraulics
 from dozer_drake.parameters import MachineParams
 from dozer_drake.systems.plant import ARM_JOINT
 from dozer_drake.model.prediction import ModelSmoothing, PredictionModel
-from dozer_drake.scenario import Nmpc
+from dozer_drake.nmpc_settings import Nmpc, PredictionModelSettings
 from dozer_drake.systems.valve import SpoolValve
 
 P = MachineParams()
-SETTINGS = Nmpc()
-TS, NP, NC = SETTINGS.sample_time_s, SETTINGS.prediction_horizon, SETTINGS.control_horizon
+SETTINGS = Nmpc().model
+"""The prediction model's default settings (nmpc.model)."""
+TS = Nmpc().timing.sample_time_s
+NP, NC = Nmpc().problem.prediction_horizon, Nmpc().problem.control_horizon
 DEFAULT_SMOOTHING = ModelSmoothing(SETTINGS.friction_smoothing_m_s, SETTINGS.opening_smoothing)
 # The plant's exact forms as closely as the model can take them: the plant's own 1 mm/s friction
 # band, and opening and limit-valve corners rounded over widths so small that, at states at least
@@ -36,6 +38,11 @@ PLANT_FORMS = ModelSmoothing(friction_velocity_m_s=P.cylinder.friction_regulariz
 CLOSED_DEADBAND = ModelSmoothing(friction_velocity_m_s=SETTINGS.friction_smoothing_m_s,
                                  opening_smoothing=1e-9, limit_valve_smoothing_pa=1e-6)
 MPA = 1e6
+
+
+def _settings(backend: str) -> PredictionModelSettings:
+    """The default model settings (their smoothing is DEFAULT_SMOOTHING) on a backend."""
+    return PredictionModelSettings(backend=backend)
 
 
 def _model(smoothing=DEFAULT_SMOOTHING, substeps=SETTINGS.substeps, params=P):
@@ -230,8 +237,8 @@ def test_sensitivities_equal_finite_differences(name, x0, inputs, backend):
     if backend == "numba":
         pytest.importorskip("numba")
     model = _model()
-    states, sensitivity = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING,
-                                                backend).rollout_with_sensitivity(x0, inputs, NP)
+    states, sensitivity = make_prediction_model(P, TS, _settings(backend)).rollout_with_sensitivity(
+        x0, inputs, NP)
     assert states.shape == (NP, 6) and sensitivity.shape == (NP, 6, NC)
     np.testing.assert_allclose(states, model.rollout(x0, inputs, NP), rtol=1e-12, atol=1e-12)
     expected = _richardson_difference(model, x0, inputs, 2e-5)
@@ -386,11 +393,11 @@ def test_compiled_and_numpy_rollouts_agree(name, x0, inputs):
     pytest.importorskip("numba")
     results = []
     for backend in ("numpy", "numba"):
-        model = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, backend)
+        model = make_prediction_model(P, TS, _settings(backend))
         results.append(model.rollout_with_sensitivity(x0, inputs, NP, 3.0e4, -0.04))
     (values_np, sens_np), (values_nb, sens_nb) = results
     # The compiled value-only rollout (no sensitivities) gives the same states.
-    compiled = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, "numba")
+    compiled = make_prediction_model(P, TS, _settings("numba"))
     np.testing.assert_allclose(compiled.rollout(x0, inputs, NP, 3.0e4, -0.04), values_nb,
                                rtol=1e-12, atol=1e-12)
     value_scale = np.max(np.abs(values_np), axis=0)
@@ -410,7 +417,7 @@ def test_state_sensitivities_equal_finite_differences(name, x0, inputs, backend)
         pytest.importorskip("numba")
     model = _model()
     tau_ext, pitch = 3.0e4, -0.04
-    tested = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, backend)
+    tested = make_prediction_model(P, TS, _settings(backend))
     states, input_sens, state_sens = tested.rollout_with_state_sensitivity(
         x0, inputs, NP, tau_ext, pitch)
     assert state_sens.shape == (NP, 6, 6)
@@ -526,8 +533,9 @@ import numba
 before = numba.config.CACHE_DIR
 from dozer_drake.model import compiled
 from dozer_drake.model.backends import make_prediction_model
+from dozer_drake.nmpc_settings import PredictionModelSettings
 from dozer_drake.parameters import MachineParams
-make_prediction_model(MachineParams(), 0.04, 6, backend="numba")
+make_prediction_model(MachineParams(), 0.04, PredictionModelSettings(backend="numba"))
 stats = compiled._rollout_forward.stats
 print(json.dumps({"folder": str(compiled.CACHE_FOLDER), "digest": compiled.source_digest(),
                   "hits": sum(stats.cache_hits.values()),

@@ -6,19 +6,20 @@ import math
 import numpy as np
 import pytest
 
-from dozer_drake.analysis.outputs import resolve_scenario, shipped_scenario_names
+from dozer_drake.build.scenario_physics import controller_params, initial_conditions
 from dozer_drake.diagram import build_diagram
+from dozer_drake.loading import load_scenario, shipped_names
 from dozer_drake.model.kinematics import edge_in_world
 from dozer_drake.parameters import ArmParams, MachineParams
 from dozer_drake.reference import DesiredElevation
-from dozer_drake.scenario import Reference, Scenario, dump_scenario, load_scenario, validate_tree
+from dozer_drake.scenario import Reference, Scenario, dump_scenario, validate_tree
 
 NMPC_SCENARIOS = ("stationary", "trench", "load")
 
 
 @pytest.mark.parametrize("text, field", [
     ("duraton_s: 3\n", "duraton_s"),
-    ("name: x\nnmpc:\n  predicton_horizon: 12\n", "predicton_horizon"),
+    ("name: x\nnmpc:\n  problem:\n    predicton_horizon: 12\n", "predicton_horizon"),
     ("model:\n  cylinder:\n    bore: 0.1\n", "bore"),
 ])
 def test_unknown_key_is_refused_naming_it(text, field):
@@ -28,7 +29,7 @@ def test_unknown_key_is_refused_naming_it(text, field):
 
 @pytest.mark.parametrize("text, field", [
     ("duration_s: abc\n", r"duration_s"),
-    ("nmpc:\n  q_weight: lots\n", r"q_weight"),
+    ("nmpc:\n  problem:\n    q_weight: lots\n", r"OcpSettings\.q_weight"),
 ])
 def test_wrong_type_is_refused_naming_the_field(text, field):
     with pytest.raises(Exception, match=field):
@@ -40,7 +41,7 @@ def test_wrong_type_is_refused():
     with pytest.raises(ValueError):
         load_scenario(data="duration_s: abc\n")
     with pytest.raises(Exception, match="prediction_horizon"):  # int field given a float
-        load_scenario(data="nmpc:\n  prediction_horizon: 10.5\n")
+        load_scenario(data="nmpc:\n  problem:\n    prediction_horizon: 10.5\n")
 
 
 @pytest.mark.parametrize("text, field", [
@@ -49,10 +50,12 @@ def test_wrong_type_is_refused():
     ("controller: nmpc\nreference:\n  elevation_m: [3.0]\n", r"Reference\.elevation_m"),
     ("controller: nmpc\nreference:\n  at: [0.0, 1.0]\n  elevation_m: [0.0, -2.9]\n",
      r"Reference\.elevation_m"),
-    ("controller: nmpc\nnmpc:\n  solver: cplex\n", r"Nmpc\.solver"),
-    ("controller: nmpc\nnmpc:\n  prediction_horizon: 10\n  control_horizon: 12\n",
-     r"Nmpc\.control_horizon"),
-    ("nmpc:\n  control_horizon: 0\n", r"Nmpc\.control_horizon"),
+    ("controller: nmpc\nnmpc:\n  solver: !Cplex {}\n", r"nmpc\.solver = !Cplex is invalid: "
+     r"accepted !Snopt, !Ipopt, !Rti, !Casadi, !Acados"),
+    ("controller: nmpc\nnmpc:\n  problem: {prediction_horizon: 10, control_horizon: 12}\n",
+     r"OcpSettings\.control_horizon"),
+    ("nmpc:\n  problem: {control_horizon: 0}\n", r"OcpSettings\.control_horizon"),
+    ("nmpc:\n  timing: {deadline_ms: 41.0}\n", r"TimingSettings\.deadline_ms"),
     ("reference:\n  domain: distance\n", r"Reference\.domain"),
 ])
 def test_out_of_range_values_are_refused_naming_the_field(text, field):
@@ -72,8 +75,8 @@ def test_reach_is_checked_at_the_body_extremes():
 
 @pytest.mark.parametrize("name", NMPC_SCENARIOS)
 def test_shipped_scenarios_load_and_round_trip(name):
-    assert name in shipped_scenario_names()
-    scenario = resolve_scenario(name)
+    assert name in shipped_names("scenario")
+    scenario = load_scenario(name)
     assert scenario.name == name
     assert scenario.controller == "nmpc"
     text = dump_scenario(scenario)
@@ -91,21 +94,23 @@ def test_shipped_scenarios_match_the_paper():
     """Sec. V: Q = 10, R = 0.0002, W = 50, Ts = 0.04 s (the paper's sampling), the load test's
     20 kN on the edge, the trench driven at 1 m/s in the space domain."""
     for name in NMPC_SCENARIOS:
-        nmpc = resolve_scenario(name).nmpc
-        assert (nmpc.q_weight, nmpc.r_weight, nmpc.w_weight, nmpc.q_growth) == (10.0, 2e-4,
-                                                                               50.0, 2.0)
-    assert resolve_scenario("load").edge_load.downward_force_n == 2.0e4
-    assert resolve_scenario("stationary").edge_load.downward_force_n == 0.0
-    trench = resolve_scenario("trench")
+        nmpc = load_scenario(name).nmpc
+        problem = nmpc.problem
+        assert (problem.q_weight, problem.r_weight, problem.w_weight, problem.q_growth) == (
+            10.0, 2e-4, 50.0, 2.0)
+        assert nmpc.timing.sample_time_s == 0.04
+    assert load_scenario("load").edge_load.downward_force_n == 2.0e4
+    assert load_scenario("stationary").edge_load.downward_force_n == 0.0
+    trench = load_scenario("trench")
     assert trench.reference.domain == "space" and trench.body_motion.speed_m_s == 1.0
 
 
 def test_start_on_reference_puts_the_edge_on_it():
     for name in NMPC_SCENARIOS:
-        scenario = resolve_scenario(name)
+        scenario = load_scenario(name)
         assert scenario.start_on_reference
         ref = scenario.reference
-        initial = scenario.initial_conditions()
+        initial = initial_conditions(scenario)
         np.testing.assert_array_equal(initial.body_pose, [0.0, 0.0, 0.0])
         edge = edge_in_world(scenario.plant.arm, [0.0, 0.0, 0.0], initial.theta1_rad)
         np.testing.assert_array_equal(initial.edge_position, edge)
@@ -121,15 +126,15 @@ def test_validation_changes_no_field():
     scenario = load_scenario(data=text)
     assert scenario.initial_theta1_rad == 0.1
     before = dump_scenario(scenario)
-    initial = scenario.initial_conditions()
+    initial = initial_conditions(scenario)
     assert initial.theta1_rad != pytest.approx(0.1, abs=1e-3)
     assert initial.edge_position[1] == pytest.approx(-0.1, abs=1e-12)
     assert dump_scenario(validate_tree(scenario)) == before
     reloaded = load_scenario(data=before)
-    assert reloaded.initial_conditions().theta1_rad == initial.theta1_rad
+    assert initial_conditions(reloaded).theta1_rad == initial.theta1_rad
     # Without the NMPC there is no reference to start on: the file's angle is used.
     scenario.controller, scenario.reference = "test_law", Reference()
-    assert validate_tree(scenario).initial_conditions().theta1_rad == 0.1
+    assert initial_conditions(validate_tree(scenario)).theta1_rad == 0.1
 
 
 def test_initial_body_pose_and_rates_are_the_knots_at_t0():
@@ -138,7 +143,7 @@ def test_initial_body_pose_and_rates_are_the_knots_at_t0():
     scenario = load_scenario(data=(
         "body_motion:\n  times_s: [0.0, 1.0, 2.0]\n  x_m: [0.5, 0.7, 0.9]\n"
         "  z_m: [0.05, 0.0, -0.1]\n  pitch_rad: [0.02, 0.0, -0.03]\n  speed_m_s: 0.8\n"))
-    initial = scenario.initial_conditions()
+    initial = initial_conditions(scenario)
     np.testing.assert_allclose(initial.body_pose, [0.5, 0.05, 0.02], rtol=0, atol=1e-15)
     np.testing.assert_allclose(initial.body_velocity, [0.8, 0.0, 0.0], rtol=0, atol=1e-15)
     assert initial.theta1_rad == 0.0
@@ -149,7 +154,7 @@ def test_the_angle_used_is_range_checked_when_starting_on_the_reference():
     reference at 0 within the stroke from there, although it can from the level knots that
     the reach check sees. The error names start_on_reference, not the file's (valid) angle."""
     text = ("controller: nmpc\nstart_on_reference: {}\nbody_motion:\n  terrain:\n"
-            "    enabled: true\n    ground_elevation_m: [1.0]\nreference:\n"
+            "    enabled: true\nground:\n  elevation_m: [1.0]\nreference:\n"
             "  elevation_m: [0.0]\n")
     load_scenario(data=text.format("false"))
     with pytest.raises(ValueError, match=r"Scenario\.start_on_reference"):
@@ -165,7 +170,7 @@ def _arm_override(mass, section):
 
 def test_model_override_leaves_the_plant_at_default():
     scenario = load_scenario(data="controller: nmpc\n" + _arm_override(3500.0, "model"))
-    assert scenario.model_params() is scenario.model
+    assert controller_params(scenario) is scenario.model
     assert scenario.model.arm.mass_kg == 3500.0
     assert scenario.model.arm.inertia_about_joint_kg_m2 == pytest.approx(3500 * 2.85**2 + 2000)
     assert scenario.plant.arm.mass_kg == ArmParams().mass_kg == 3200.0
@@ -184,7 +189,7 @@ def test_plant_override_moves_the_model_with_it():
     scenario = load_scenario(data=_arm_override(3600.0, "plant"))
     assert scenario.plant.arm.mass_kg == 3600.0
     assert scenario.model is None
-    assert scenario.model_params() == scenario.plant
+    assert controller_params(scenario) == scenario.plant
 
 
 def test_model_error_scales_the_models_parameters_by_their_physics():
@@ -192,7 +197,7 @@ def test_model_error_scales_the_models_parameters_by_their_physics():
         "controller: nmpc\nmodel_error: {arm.mass_kg: 1.2, arm.com_distance_m: 1.05, "
         "valve.rated_flow_m3_s: 0.9, valve.natural_frequency_rad_s: 0.8, "
         "valve.deadband: 1.5}\n"))
-    plant, model = scenario.plant, scenario.model_params()
+    plant, model = scenario.plant, controller_params(scenario)
     assert plant == MachineParams()
     own = 28000.0 - 3200.0 * 2.85**2  # inertia about the centre of mass
     assert model.arm.mass_kg == pytest.approx(3840.0)
@@ -216,7 +221,7 @@ def test_model_error_scales_the_models_parameters_by_their_physics():
     ("controller: nmpc\ndelays: {valve_dead_time_s: 0.04}", r"Delays.valve_dead_time_s"),
     ("controller: test_law\ndelays: {valve_dead_time_s: 0.01}", r"Scenario.controller.*'nmpc'"),
     ("controller: nmpc\nsensors: {enabled: true, sample_period_s: 0.03}",
-     r"divides nmpc.sample_time_s"),
+     r"divides nmpc.timing.sample_time_s"),
     ("sensors: {pressure: {bias_pa: [1.0]}}", r"PressureSensorParams.bias_pa"),
     ("sensors: {seed: -1}", r"SensorParams.seed"),
 ])
@@ -230,7 +235,7 @@ def test_dump_keeps_the_model_unset_and_the_model_error():
                                   "sensors: {enabled: true, seed: 7}\n")
     loaded = load_scenario(data=dump_scenario(scenario))
     assert loaded.model is None and loaded.model_error == {"arm.mass_kg": 1.2}
-    assert loaded.model_params() == scenario.model_params()
+    assert controller_params(loaded) == controller_params(scenario)
     assert loaded.sensors == scenario.sensors
 
 
@@ -243,7 +248,7 @@ def test_inconsistent_arm_override_is_refused():
 def test_default_scenarios_share_no_parameter_objects():
     a, b = Scenario(), Scenario()
     a.plant.arm.mass_kg = 3300.0
-    assert b.plant.arm.mass_kg == 3200.0 and b.model_params().arm.mass_kg == 3200.0
+    assert b.plant.arm.mass_kg == 3200.0 and controller_params(b).arm.mass_kg == 3200.0
 
 
 def test_knot_errors_name_their_own_abscissa_and_space_knots_may_be_negative():
@@ -251,11 +256,9 @@ def test_knot_errors_name_their_own_abscissa_and_space_knots_may_be_negative():
     may not; and an error names the field that is wrong."""
     load_scenario(data="controller: nmpc\nreference:\n  domain: space\n  at: [-3.0, 6.0]\n"
                        "  elevation_m: [0.0, -0.1]\n")
-    load_scenario(data="body_motion:\n  terrain:\n    ground_at_m: [-2.0, 5.0]\n"
-                       "    ground_elevation_m: [0.0, 0.1]\n")
-    with pytest.raises(ValueError, match=r"Terrain\.ground_at_m"):
-        load_scenario(data="body_motion:\n  terrain:\n    ground_at_m: [5.0, 1.0]\n"
-                           "    ground_elevation_m: [0.0, 0.1]\n")
+    load_scenario(data="ground:\n  at_m: [-2.0, 5.0]\n  elevation_m: [0.0, 0.1]\n")
+    with pytest.raises(ValueError, match=r"GroundProfile\.at_m"):
+        load_scenario(data="ground:\n  at_m: [5.0, 1.0]\n  elevation_m: [0.0, 0.1]\n")
     with pytest.raises(ValueError, match=r"Reference\.at"):
         load_scenario(data="reference:\n  domain: time\n  at: [-1.0, 2.0]\n"
                            "  elevation_m: [0.0, 0.0]\n")
@@ -270,4 +273,4 @@ def test_readme_example_scenario_loads_with_its_values():
     example = load_scenario(data=readme[start:readme.index("```", start)])
     assert example.name == "example" and example.edge_load.downward_force_n == 5000.0
     assert example.model.arm.mass_kg == pytest.approx(1.05 * example.plant.arm.mass_kg)
-    assert example.nmpc.joint_range_constraint == "when_needed"
+    assert example.nmpc.problem.joint_range_constraint == "when_needed"

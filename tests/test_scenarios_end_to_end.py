@@ -7,7 +7,7 @@ import functools
 import numpy as np
 import pytest
 
-from dozer_drake.analysis.outputs import resolve_scenario
+from dozer_drake.loading import load_scenario
 from dozer_drake.reference import DesiredElevation
 from dozer_drake.simulation import simulate
 
@@ -16,10 +16,10 @@ pytestmark = pytest.mark.slow
 
 @functools.cache
 def _run(name, estimator=False):
-    scenario = resolve_scenario(name)
+    scenario = load_scenario(name)
     if estimator:  # the offset-free variant of dozer_drake.compare
         scenario.estimator.enabled = True
-        scenario.nmpc.use_body_pitch = True
+        scenario.nmpc.model.use_body_pitch = True
     result = simulate(scenario)
     logs = result.logs
     t = logs["time"]
@@ -34,7 +34,7 @@ def _run(name, estimator=False):
     assert np.all(np.isfinite(commands)) and np.all(np.abs(commands) <= 1.0)
     records = result.solve_log.records
     # One solve per sample: at 0, Ts, ..., up to (not including) the end time.
-    assert len(records) == round(scenario.duration_s / scenario.nmpc.sample_time_s)
+    assert len(records) == round(scenario.duration_s / scenario.nmpc.timing.sample_time_s)
     print(f"\n{name}: max |e| = {1e3 * np.max(np.abs(error)):.2f} mm, rms "
           f"{1e3 * np.sqrt(np.mean(error**2)):.2f} mm, failures {result.solve_log.failures}, "
           f"wall {result.wall_time_s:.1f} s")

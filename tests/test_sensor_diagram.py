@@ -9,7 +9,8 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, ZeroOr
 from pydrake.trajectories import PiecewisePolynomial
 
 from dozer_drake.diagram import build_diagram
-from dozer_drake.scenario import Scenario, with_overrides
+from dozer_drake.loading import with_overrides
+from dozer_drake.scenario import Scenario
 from dozer_drake.simulation import simulate
 
 SENSED = {"controller": "nmpc", "sensors.enabled": True, "duration_s": 0.3}
@@ -107,7 +108,7 @@ def test_sensed_run_is_reproducible_bit_for_bit_and_seeded():
     base = dict(SENSED, **{"delays.measurement_s": 0.01, "delays.valve_dead_time_s": 0.02,
                            "delays.compensate": True, "duration_s": 0.2,
                            # A wall-clock deadline would make a loaded machine's run differ.
-                           "nmpc.deadline_ms": ".inf"})
+                           "nmpc.timing.deadline_ms": ".inf"})
     first = simulate(with_overrides(Scenario(), base)).logs
     second = simulate(with_overrides(Scenario(), base)).logs
     other = simulate(with_overrides(Scenario(), dict(base, **{"sensors.seed": 1}))).logs

@@ -15,7 +15,8 @@ from dozer_drake.model.cutting import (
     cutting_force,
     ground_elevation,
 )
-from dozer_drake.scenario import SoilParams
+from dozer_drake.parameters import SoilParams
+from dozer_drake.scenario import GroundProfile, SoilLoad
 from dozer_drake.systems.plant import (
     BladeEdgeSensor,
     EdgeForceToGeneralized,
@@ -24,14 +25,11 @@ from dozer_drake.systems.plant import (
 )
 from dozer_drake.systems.soil import SoilCuttingLoad
 
-SLOPED = SoilParams(enabled=True, vertical_n_per_m=1.5e5, horizontal_n_per_m=3.0e5,
-                    ground_at_m=[0.0, 10.0, 12.0], ground_elevation_m=[0.0, -0.5, -0.5])
-
-
-
+SLOPED = SoilParams(vertical_n_per_m=1.5e5, horizontal_n_per_m=3.0e5)
+SLOPED_GROUND = GroundProfile(at_m=[0.0, 10.0, 12.0], elevation_m=[0.0, -0.5, -0.5])
 
 def test_defaults_give_the_paper_load_at_the_trench_depth():
-    params = SoilParams()
+    params = SoilLoad()
     assert not params.enabled
     f_x, f_z = cutting_force(params, 0.2, 1.0)
     assert f_z == pytest.approx(-20.0e3, rel=1e-12)  # the paper's 20 kN (Fig. 8)
@@ -42,7 +40,7 @@ def test_defaults_give_the_paper_load_at_the_trench_depth():
 @pytest.mark.parametrize("x, z", [(4.0, -0.2), (4.0, 0.0), (4.0, 1.5), (-3.0, 0.0),
                                   (11.0, -0.5), (30.0, -0.45)])
 def test_no_force_on_or_above_the_ground(x, z):
-    depth = cut_depth(SLOPED, x, z)
+    depth = cut_depth(SLOPED_GROUND, x, z)
     assert depth == 0.0
     np.testing.assert_array_equal(cutting_force(SLOPED, depth, 1.0), [0.0, 0.0])
 
@@ -54,12 +52,12 @@ def test_no_force_on_or_above_the_ground(x, z):
     (20.0, -0.6, -0.5, 0.1),  # after the last knot: held
 ])
 def test_depth_below_the_original_ground_by_hand(x, z, ground, depth):
-    assert ground_elevation(SLOPED, x) == pytest.approx(ground, abs=1e-15)
-    assert cut_depth(SLOPED, x, z) == pytest.approx(depth, abs=1e-15)
+    assert ground_elevation(SLOPED_GROUND, x) == pytest.approx(ground, abs=1e-15)
+    assert cut_depth(SLOPED_GROUND, x, z) == pytest.approx(depth, abs=1e-15)
 
 
 def test_single_knot_is_a_level_ground():
-    level = SoilParams(ground_at_m=[5.0], ground_elevation_m=[-0.3])
+    level = GroundProfile(at_m=[5.0], elevation_m=[-0.3])
     np.testing.assert_allclose(cut_depth(level, np.array([-50.0, 5.0, 50.0]), -0.4), 0.1,
                                atol=1e-15)
 
@@ -104,32 +102,29 @@ def test_arrays_broadcast():
 
 
 @pytest.mark.parametrize("changes, field_name", [
-    ({"vertical_n_per_m": -1.0}, "vertical_n_per_m"),
-    ({"horizontal_n_per_m": -1.0}, "horizontal_n_per_m"),
-    ({"horizontal_n_per_m": math.inf}, "horizontal_n_per_m"),
-    ({"vertical_n_per_m": math.nan}, "vertical_n_per_m"),
-    ({"ground_at_m": [0.0, 0.0], "ground_elevation_m": [0.0, 0.0]}, "ground_at_m"),
-    ({"ground_at_m": [1.0, 0.0], "ground_elevation_m": [0.0, 0.0]}, "ground_at_m"),
-    ({"ground_at_m": [], "ground_elevation_m": []}, "ground_at_m"),
-    ({"ground_at_m": [0.0, math.nan], "ground_elevation_m": [0.0, 0.0]}, "ground_at_m"),
-    ({"ground_at_m": [0.0, 1.0], "ground_elevation_m": [0.0]}, "ground_elevation_m"),
-    ({"ground_at_m": [0.0, 1.0], "ground_elevation_m": [0.0, math.inf]},
-     "ground_elevation_m"),
+    ({"vertical_n_per_m": -1.0}, "SoilParams.vertical_n_per_m"),
+    ({"horizontal_n_per_m": -1.0}, "SoilParams.horizontal_n_per_m"),
+    ({"horizontal_n_per_m": math.inf}, "SoilParams.horizontal_n_per_m"),
+    ({"vertical_n_per_m": math.nan}, "SoilParams.vertical_n_per_m"),
+    ({"at_m": [0.0, 0.0], "elevation_m": [0.0, 0.0]}, "GroundProfile.at_m"),
+    ({"at_m": [1.0, 0.0], "elevation_m": [0.0, 0.0]}, "GroundProfile.at_m"),
+    ({"at_m": [], "elevation_m": []}, "GroundProfile.at_m"),
+    ({"at_m": [0.0, math.nan], "elevation_m": [0.0, 0.0]}, "GroundProfile.at_m"),
+    ({"at_m": [0.0, 1.0], "elevation_m": [0.0]}, "GroundProfile.elevation_m"),
+    ({"at_m": [0.0, 1.0], "elevation_m": [0.0, math.inf]}, "GroundProfile.elevation_m"),
 ])
 def test_invalid_params_name_the_field(changes, field_name):
-    with pytest.raises(ValueError, match=rf"SoilParams\.{field_name}"):
-        SoilParams(**changes)
+    schema = SoilParams if field_name.startswith("SoilParams") else GroundProfile
+    with pytest.raises(ValueError, match=field_name.replace(".", r"\.")):
+        schema(**changes)
 
 
 def test_params_load_from_yaml():
-    params = yaml_load_typed(schema=SoilParams, data=(
-        "enabled: true\nvertical_n_per_m: 2.0e5\n"
-        "ground_at_m: [0.0, 10.0]\nground_elevation_m: [0.0, -0.5]\n"))
+    params = yaml_load_typed(schema=SoilLoad, data="enabled: true\nvertical_n_per_m: 2.0e5\n")
     assert params.enabled and params.vertical_n_per_m == 2.0e5
     assert params.horizontal_n_per_m == SoilParams().horizontal_n_per_m
-    assert params.ground_elevation_m == [0.0, -0.5]
     with pytest.raises(RuntimeError, match="bogus"):
-        yaml_load_typed(schema=SoilParams, data="bogus: 1\n")
+        yaml_load_typed(schema=SoilLoad, data="bogus: 1\n")
 
 
 @pytest.mark.parametrize("edge, body_velocity", [
@@ -140,11 +135,11 @@ def test_params_load_from_yaml():
     ([11.0, -0.8], [-0.7, 0.0, -0.1]),
 ])
 def test_system_output_equals_the_law(edge, body_velocity):
-    system = SoilCuttingLoad(SLOPED)
+    system = SoilCuttingLoad(SLOPED, SLOPED_GROUND)
     context = system.CreateDefaultContext()
     system.GetInputPort("edge_position").FixValue(context, edge)
     system.GetInputPort("body_velocity").FixValue(context, body_velocity)
-    depth = cut_depth(SLOPED, *edge)
+    depth = cut_depth(SLOPED_GROUND, *edge)
     np.testing.assert_array_equal(system.GetOutputPort("edge_force").Eval(context),
                                   cutting_force(SLOPED, depth, body_velocity[0]))
     assert system.GetOutputPort("cut_depth").Eval(context)[0] == depth
@@ -155,7 +150,7 @@ def test_joint_torque_is_the_moment_of_the_cutting_force(plant):
     (r x F) . axis, with r from joint 1 to the edge and the axis taken from the plant."""
     builder = DiagramBuilder()
     sensor = builder.AddSystem(BladeEdgeSensor(plant))
-    soil = builder.AddSystem(SoilCuttingLoad(SLOPED))
+    soil = builder.AddSystem(SoilCuttingLoad(SLOPED, SLOPED_GROUND))
     to_generalized = builder.AddSystem(EdgeForceToGeneralized(plant))
     builder.ExportInput(sensor.GetInputPort("plant_state"), "plant_state")
     builder.ConnectInput("plant_state", to_generalized.GetInputPort("plant_state"))
@@ -181,7 +176,7 @@ def test_joint_torque_is_the_moment_of_the_cutting_force(plant):
         edge = edge_frame.CalcPoseInWorld(plant_context).translation()
         pivot = joint.frame_on_child().CalcPoseInWorld(plant_context)
         axis = pivot.rotation() @ joint.revolute_axis()
-        depth = cut_depth(SLOPED, edge[0], edge[2])
+        depth = cut_depth(SLOPED_GROUND, edge[0], edge[2])
         assert 0.05 < depth < 0.4
         f_x, f_z = -3.0e5 * depth * math.tanh(speed / 0.05), -1.5e5 * depth  # by hand
         np.testing.assert_allclose(diagram.GetOutputPort("edge_force").Eval(context),

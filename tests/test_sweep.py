@@ -18,16 +18,17 @@ import pytest
 from dozer_drake import cli, sweep
 from dozer_drake.analysis.metrics import compute_metrics
 from dozer_drake.analysis.study_results import timing_column
-from dozer_drake.scenario import dump_scenario, load_scenario
+from dozer_drake.loading import load_scenario, load_study
+from dozer_drake.scenario import dump_scenario
 from dozer_drake.simulation import simulate
-from dozer_drake.study import draw_samples, load_study
+from dozer_drake.study import draw_samples
 
 # Stationary for 1 s; the 20 t arm mass fails the model's check J >= m d^2 (a recorded
 # failure), the other choice runs.
 STUDY = """
 name: tiny
 scenarios: [stationary]
-overrides: {duration_s: 1.0, nmpc.deadline_ms: .inf}
+overrides: {duration_s: 1.0, nmpc.timing.deadline_ms: .inf}
 variants: {paper: {}}
 parameters:
   - {path: model.cylinder.bulk_modulus_pa, distribution: uniform, low: 0.7, high: 1.3,

@@ -1,8 +1,8 @@
 """Terrain-coupled body motion (dozer_drake.model.ground, dozer_drake.systems.terrain; the
 paper's future work of Sec. VI): the blade cutting the ground grid, the tracks' chord on it, the
 undercarriage filter and its prediction, TerrainBodyMotion as a Drake system, the terrain-aware
-previewer's accuracy in closed loop against eq. (17)'s, and the scenario's Terrain fields and
-the initial pose they give.
+previewer's accuracy in closed loop against eq. (17)'s, and the scenario's ground and
+undercarriage fields and the initial pose they give.
 
 Every expected value is derived here by hand: grid geometry, chord slopes, the closed-form
 response of a second-order filter, finite differences of logged signals."""
@@ -17,8 +17,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from dozer_drake.analysis.outputs import resolve_scenario
+from dozer_drake.build.scenario_physics import initial_conditions
 from dozer_drake.diagram import build_diagram, set_initial_state
+from dozer_drake.loading import load_scenario
 from dozer_drake.simulation import simulate
 from dozer_drake.model.ground import (
     GroundGrid,
@@ -28,7 +29,8 @@ from dozer_drake.model.ground import (
     predict_body_poses,
     track_pose,
 )
-from dozer_drake.scenario import Terrain, load_scenario, validate_tree
+from dozer_drake.parameters import UndercarriageParams
+from dozer_drake.scenario import GroundProfile, validate_tree
 from dozer_drake.systems.terrain import TerrainBodyMotion
 
 # A coarse grid for the cutting geometry: x_i = 0.1 i, i = 0..20 (0 to 2 m).
@@ -145,7 +147,7 @@ def test_ground_height_is_linear_between_points_and_held_beyond():
 # --- The undercarriage filter and its prediction -------------------------------------------
 
 W = 2 * math.pi * 3.0  # the default undercarriage frequency (3 Hz)
-FLAT = GroundGrid(-5.0, 0.02, 2251)  # -5 .. 40 m, as the default Terrain grid
+FLAT = GroundGrid(-5.0, 0.02, 2251)  # -5 .. 40 m, as the default ground grid
 OFFSETS = np.array([0.013, 0.04, 0.1, 0.25, 0.4, 1.0])
 
 
@@ -329,7 +331,7 @@ value would sit in the integrators' noise and break on any change of step sequen
 
 def _horizon_end_errors(result):
     scenario, logs = result.scenario, result.logs
-    horizon = scenario.nmpc.prediction_horizon * scenario.nmpc.sample_time_s
+    horizon = scenario.nmpc.problem.prediction_horizon * scenario.nmpc.timing.sample_time_s
     t, pose, predicted = logs["time"], logs["body_pose"], logs["horizon_end_pose"]
     valid = t + horizon <= t[-1] + 1e-9
     truth = np.column_stack([np.interp(t[valid] + horizon, t, pose[:, i]) for i in range(3)])
@@ -340,8 +342,8 @@ def _horizon_end_errors(result):
 def preview_runs():
     runs = {}
     for previewer in ("terrain", "paper"):
-        scenario = copy.deepcopy(resolve_scenario("trench_terrain"))
-        scenario.nmpc.previewer = previewer
+        scenario = copy.deepcopy(load_scenario("trench_terrain"))
+        scenario.nmpc.previewer.kind = previewer
         scenario.duration_s = PREVIEW_DURATION_S
         runs[previewer] = simulate(validate_tree(scenario))
     return runs
@@ -375,21 +377,28 @@ def test_terrain_preview_predicts_the_pitch_the_body_reaches(preview_runs):
 
 
 def test_terrain_previewer_needs_terrain():
-    scenario = copy.deepcopy(resolve_scenario("trench_terrain"))
-    scenario.nmpc.previewer = "terrain"
+    scenario = copy.deepcopy(load_scenario("trench_terrain"))
+    scenario.nmpc.previewer.kind = "terrain"
     validate_tree(scenario)  # accepted with the terrain on
     scenario.body_motion.terrain.enabled = False
-    with pytest.raises(ValueError, match=r"Nmpc\.previewer"):
+    with pytest.raises(ValueError, match=r"PreviewerSettings\.kind"):
         validate_tree(scenario)
 
 
-@pytest.mark.parametrize("field, value", [("track_length_m", 0.2), ("grid_step_m", 0.0),
-                                          ("track_length_m", 7.0), ("grid_step_m", 0.6)])
-def test_bad_terrain_fields_are_refused_naming_the_field(field, value):
-    with pytest.raises(ValueError, match=rf"Terrain\.{field}"):
-        Terrain(enabled=True, **{field: value})
-    text = f"body_motion:\n  terrain:\n    enabled: true\n    {field}: {value}\n"
-    with pytest.raises(ValueError, match=rf"Terrain\.{field}"):
+@pytest.mark.parametrize("schema, section, field, value", [
+    (UndercarriageParams, "plant:\n  undercarriage", "track_length_m", 0.2),
+    (GroundProfile, "ground", "grid_step_m", 0.0),
+    (UndercarriageParams, "plant:\n  undercarriage", "track_length_m", 7.0),
+    (GroundProfile, "ground", "grid_step_m", 0.6),
+    (UndercarriageParams, "plant:\n  undercarriage", "frequency_hz", 0.1),
+    (UndercarriageParams, "plant:\n  undercarriage", "damping", 5.0)])
+def test_bad_terrain_fields_are_refused_naming_the_field(schema, section, field, value):
+    name = rf"{schema.__name__}\.{field}"
+    with pytest.raises(ValueError, match=name):
+        schema(**{field: value})
+    indent = " " * (2 * (section.count("\n") + 1))
+    text = f"body_motion:\n  terrain:\n    enabled: true\n{section}:\n{indent}{field}: {value}\n"
+    with pytest.raises(ValueError, match=name):
         load_scenario(data=text)
 
 
@@ -400,9 +409,9 @@ def test_terrain_initial_state_rests_on_the_original_ground():
     where the scenario's kinematics put it."""
     scenario = load_scenario(data=(
         "initial_theta1_rad: 0.05\nbody_motion:\n  x_m: [2.0]\n  speed_m_s: 0.5\n"
-        "  terrain:\n    enabled: true\n    ground_at_m: [-5.0, 40.0]\n"
-        "    ground_elevation_m: [-0.6, 3.9]\n"))
-    initial = scenario.initial_conditions()
+        "  terrain:\n    enabled: true\nground:\n  at_m: [-5.0, 40.0]\n"
+        "  elevation_m: [-0.6, 3.9]\n"))
+    initial = initial_conditions(scenario)
     np.testing.assert_allclose(initial.body_pose, [2.0, 0.1, math.atan(0.1)], rtol=0,
                                atol=1e-12)
     np.testing.assert_array_equal(initial.body_velocity, [0.5, 0.0, 0.0])

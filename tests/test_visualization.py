@@ -6,7 +6,8 @@ from pydrake.geometry import Meshcat
 
 from dozer_drake.analysis import visualization
 from dozer_drake.analysis.ground_profile import ground_as_cut, original_ground_m
-from dozer_drake.analysis.outputs import prepare_scenario
+from dozer_drake.build.scenario_physics import original_ground
+from dozer_drake.loading import load_scenario
 from dozer_drake.model.ground import cut_ground
 from dozer_drake.simulation import SimulationResult, simulate
 
@@ -58,13 +59,13 @@ def _result_with_edge_path(scenario, edge_x, edge_z) -> SimulationResult:
 
 
 def test_space_domain_ground_is_the_original_ground_lowered_along_the_edge_path():
-    scenario = prepare_scenario("trench", overrides={"soil.enabled": True,
-                                                     "soil.ground_at_m": [0.0, 20.0],
-                                                     "soil.ground_elevation_m": [0.0, 0.2]})
+    scenario = load_scenario("trench", overrides={"soil.enabled": True,
+                                                  "ground.at_m": [0.0, 20.0],
+                                                  "ground.elevation_m": [0.0, 0.2]})
     edge_x = np.linspace(3.0, 9.0, 301)  # 2 cm per sample: every move sweeps a grid point
     edge_z = -0.15 * np.sin(np.pi * (edge_x - 3.0) / 6.0)
     x, z = ground_as_cut(_result_with_edge_path(scenario, edge_x, edge_z), (-2.0, 14.0))
-    original = np.clip(0.01 * x, 0.0, None)  # the soil's: 0 up to x = 0, 0.2 m at x = 20
+    original = np.clip(0.01 * x, 0.0, None)  # the ground's: 0 up to x = 0, 0.2 m at x = 20
     np.testing.assert_allclose(original_ground_m(scenario, x), original, atol=1e-12)
     swept = (x >= 3.0) & (x <= 9.0)
     expected = np.where(swept, np.minimum(original, np.interp(x, edge_x, edge_z)), original)
@@ -73,7 +74,7 @@ def test_space_domain_ground_is_the_original_ground_lowered_along_the_edge_path(
 
 
 def test_time_domain_ground_is_the_original_ground():
-    scenario = prepare_scenario("stationary")
+    scenario = load_scenario("stationary")
     result = _result_with_edge_path(scenario, np.full(11, 3.15), np.linspace(0.03, -0.12, 11))
     x, z = ground_as_cut(result, (-5.0, 5.0))
     np.testing.assert_allclose(z, 0.0)
@@ -81,10 +82,10 @@ def test_time_domain_ground_is_the_original_ground():
 
 
 def test_terrain_ground_is_the_terrain_systems_final_state():
-    scenario = prepare_scenario("trench_terrain", overrides={"duration_s": 1.5,
-                                                             "reference.at": [3.3, 4.5]})
+    scenario = load_scenario("trench_terrain", overrides={"duration_s": 1.5,
+                                                          "reference.at": [3.3, 4.5]})
     result = simulate(scenario)
-    grid, heights = scenario.body_motion.terrain.original_ground()
+    grid, heights = original_ground(scenario)
     assert result.final_ground_m.shape == heights.shape
     assert result.final_ground_m.min() < -0.1  # the blade cut
     # The terrain cut its ground every 10 ms (= log_period_s) along the edge's path, up to the
@@ -100,7 +101,7 @@ def test_terrain_ground_is_the_terrain_systems_final_state():
 
 
 def test_the_scene_has_the_ground_and_the_paths():
-    scenario = prepare_scenario("trench")
+    scenario = load_scenario("trench")
     edge_x = np.linspace(3.15, 13.15, 101)
     result = _result_with_edge_path(scenario, edge_x, np.interp(edge_x, [4, 6], [0, -0.2]))
     meshcat = Meshcat()
