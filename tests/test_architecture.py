@@ -1,6 +1,6 @@
 """The package's import graph, read from the source with `ast` (nothing is imported): no import
-cycles, data modules that import no system, and a model that imports no system, analysis,
-factory, simulation or command.
+cycles, data modules that import no system and nothing of model/, control/, systems/ or build/,
+and a model that imports no control, system, analysis, factory, simulation or command.
 
 Every import counts: at module level and inside functions, absolute or relative, `import a.b`
 and `from a import b` (b a module or a name in a). Imports under `if TYPE_CHECKING:` do not:
@@ -21,12 +21,21 @@ EXPECTED_IMPORT_CYCLES: list[set[str]] = []
 """Import cycles known to be resolved elsewhere, each as the set of modules in it: remove an
 entry once its cycle is gone (the test fails on a listed cycle that no longer exists)."""
 
-DATA_MODULES = ["dozer_drake.units", "dozer_drake.parameters", "dozer_drake.scenario",
-                "dozer_drake.reference", "dozer_drake.study"]
-"""Modules of plain data, which import (transitively) no module that defines a LeafSystem.
-Record modules under control/ (a file name containing "record") are added to them."""
+DATA_MODULES = ["dozer_drake.units", "dozer_drake.errors", "dozer_drake.parameters",
+                "dozer_drake.nmpc_settings", "dozer_drake.scenario", "dozer_drake.study",
+                "dozer_drake.overrides", "dozer_drake.reference"]
+"""Modules of plain data, which import (transitively) no module that defines a LeafSystem,
+and nothing of the layers above them (DATA_MAY_NOT_IMPORT). Record modules under control/ (a
+file name containing "record") are added to them for the LeafSystem check."""
 
-MODEL_MAY_NOT_IMPORT = ("dozer_drake.systems", "dozer_drake.analysis", "dozer_drake.diagram",
+DATA_MAY_NOT_IMPORT = ("dozer_drake.model", "dozer_drake.control", "dozer_drake.systems",
+                       "dozer_drake.build")
+"""Packages (with everything in them) that no data module imports, transitively: the data
+layer knows no model function (the parameters <-> physics cycle of < 0.2), no solver and no
+system."""
+
+MODEL_MAY_NOT_IMPORT = ("dozer_drake.control", "dozer_drake.systems", "dozer_drake.build",
+                        "dozer_drake.loading", "dozer_drake.analysis", "dozer_drake.diagram",
                         "dozer_drake.simulation", "dozer_drake.cli", "dozer_drake.compare",
                         "dozer_drake.bench", "dozer_drake.sweep")
 """Modules (and packages, with everything in them) that no model/ module imports."""
@@ -289,10 +298,38 @@ def test_data_modules_import_no_system(module):
         _path(parent, m) for m in reached)
 
 
+def _forbidden(module: str, packages) -> list[str]:
+    """The chains by which `module` imports (transitively) a module of `packages`."""
+    parent = _reachable(GRAPH, module)
+    return [_path(parent, m) for m in sorted(parent)
+            if any(m == f or m.startswith(f + ".") for f in packages)]
+
+
+@pytest.mark.parametrize("module", DATA_MODULES)
+def test_data_modules_import_no_model_control_system_or_build(module):
+    assert module in MODULES
+    forbidden = _forbidden(module, DATA_MAY_NOT_IMPORT)
+    assert not forbidden, "\n".join(forbidden)
+
+
+def test_the_layer_checks_see_the_imports_they_forbid():
+    """Guards against checks that pass by seeing nothing: the layers above import what the
+    data layer may not (scenario_physics imports model/, loading imports build/ and control/),
+    and a data module with such an import would be caught."""
+    assert _forbidden("dozer_drake.build.scenario_physics", ("dozer_drake.model",))
+    assert _forbidden("dozer_drake.loading", ("dozer_drake.build", "dozer_drake.control"))
+    module = "dozer_drake.scenario"
+    saved = GRAPH[module]
+    GRAPH[module] = saved | {"dozer_drake.model.physics"}
+    try:
+        assert _forbidden(module, DATA_MAY_NOT_IMPORT) == [
+            "dozer_drake.scenario -> dozer_drake.model.physics"]
+    finally:
+        GRAPH[module] = saved
+
+
 @pytest.mark.parametrize("module", sorted(m for m in MODULES
                                           if m.startswith("dozer_drake.model.")))
-def test_model_imports_no_system_analysis_factory_or_command(module):
-    parent = _reachable(GRAPH, module)
-    forbidden = sorted(m for m in parent
-                       if any(m == f or m.startswith(f + ".") for f in MODEL_MAY_NOT_IMPORT))
-    assert not forbidden, "\n".join(_path(parent, m) for m in forbidden)
+def test_model_imports_no_control_system_analysis_factory_or_command(module):
+    forbidden = _forbidden(module, MODEL_MAY_NOT_IMPORT)
+    assert not forbidden, "\n".join(forbidden)

@@ -187,3 +187,25 @@ def test_joint_torque_is_the_moment_of_the_cutting_force(plant):
         assert generalized[arm_v] == pytest.approx(moment, rel=1e-10)
         # The planar form: the joint axis is -y, so the moment is r_x f_z - r_z f_x.
         assert moment == pytest.approx(r[0] * f_z - r[2] * f_x, rel=1e-12)
+
+
+def test_the_diagrams_soil_cuts_below_the_scenarios_one_ground():
+    """The soil load of a scenario measures the depth below its `ground` (the same ground as
+    the terrain's): on a ground raised to 0.5 m, the edge at its initial height is that much
+    deeper than on the level ground."""
+    from dozer_drake.build.scenario_physics import initial_conditions
+    from dozer_drake.diagram import build_diagram, set_initial_state
+    from dozer_drake.loading import load_scenario
+
+    depths = []
+    for elevation in (0.0, 0.5):
+        scenario = load_scenario("trench_soil", overrides={"ground.elevation_m": [elevation]})
+        diagram = build_diagram(scenario)
+        context = diagram.CreateDefaultContext()
+        set_initial_state(diagram, context, scenario)
+        soil = diagram.GetSubsystemByName("edge_load")
+        depth = soil.GetOutputPort("cut_depth").Eval(soil.GetMyContextFromRoot(context))[0]
+        edge_z = initial_conditions(scenario).edge_position[1]
+        assert depth == pytest.approx(max(elevation - edge_z, 0.0), abs=1e-12)
+        depths.append(depth)
+    assert depths[1] > depths[0] + 0.45

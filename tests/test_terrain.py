@@ -430,3 +430,20 @@ def test_terrain_initial_state_rests_on_the_original_ground():
     np.testing.assert_array_equal(output("joint_state", "y0"), [0.05, 0.0])
     np.testing.assert_allclose(output("edge_sensor", "edge_position"), initial.edge_position,
                                rtol=0, atol=1e-12)
+
+
+def test_the_previewer_predicts_with_the_controllers_undercarriage():
+    """The plant's tracks carry the body (TerrainBodyMotion reads plant.undercarriage); the
+    terrain previewer predicts with the controller's own (model.undercarriage), so a model
+    with other tracks is a deliberate mismatch, not ignored."""
+    scenario = load_scenario("trench_terrain", overrides={
+        "nmpc.previewer.kind": "terrain", "model.undercarriage.track_length_m": 2.5,
+        "model.undercarriage.frequency_hz": 4.0, "model.undercarriage.damping": 0.8})
+    diagram = build_diagram(scenario)
+    motion, previewer = (diagram.GetSubsystemByName(name) for name in ("body_motion",
+                                                                        "previewer"))
+    assert (motion.track_length_m, motion.frequency_rad_s, motion.damping) == (
+        3.0, 2 * math.pi * 3.0, 1.0)
+    assert (previewer.track_length_m, previewer.frequency_rad_s, previewer.damping) == (
+        2.5, 2 * math.pi * 4.0, 0.8)
+    assert previewer.grid == motion.grid
