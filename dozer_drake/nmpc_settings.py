@@ -216,7 +216,8 @@ class Snopt(_NlpSolver):
 
 @dataclass
 class Ipopt(_NlpSolver):
-    """IPOPT (limited-memory Hessian) through Drake's MathematicalProgram (control.drake_backend)."""
+    """IPOPT (limited-memory Hessian) through Drake's MathematicalProgram
+    (control.drake_backend)."""
 
 
 @dataclass

@@ -188,7 +188,8 @@ class Delays:
     hold of the newest sample, taken one period before, plus the bus)."""
     valve_dead_time_s: float = 0.0
     """Dead time between the NMPC's command and the valve (s), in
-    [0, nmpc.timing.sample_time_s): 10-30 ms for the pilot stage of an electro-hydraulic mobile valve."""
+    [0, nmpc.timing.sample_time_s): 10-30 ms for the pilot stage of an electro-hydraulic
+    mobile valve."""
     compensate: bool = False
     """The NMPC predicts the measured state forward over the known delays (sample age plus
     measurement_s plus valve_dead_time_s) with its own model and the commands it sent

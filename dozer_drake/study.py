@@ -2,9 +2,9 @@
 sampled from which distributions, how many samples, from which seed.
 
 A study is loaded with `yaml_load_typed` like a scenario (`dozer_drake.loading.load_study`),
-and checked whole before anything runs (`Study.check`): every dotted path against the Scenario schema (`overrides.field_type`,
-with the closest valid key), every distribution's parameters, every choice's type against its
-field's. Errors are one line naming the field.
+and checked whole before anything runs (`Study.check`): every dotted path against the Scenario
+schema (`overrides.field_type`, with the closest valid key), every distribution's parameters,
+every choice's type against its field's. Errors are one line naming the field.
 
 Samples are drawn up-front from one `numpy.random.default_rng(seed)`, sample by sample and
 parameter by parameter in the file's order (`draw_samples`): sample i's values depend on the

@@ -26,7 +26,8 @@ from dozer_drake.simulation import simulate
 
 P = MachineParams()
 ARM, CYL = P.arm, P.cylinder
-NMPC_SMOOTHING_M_S = PredictionModelSettings().friction_smoothing_m_s  # the prediction model's friction band
+# The prediction model's friction band.
+NMPC_SMOOTHING_M_S = PredictionModelSettings().friction_smoothing_m_s
 PLANT_SMOOTHING_M_S = CYL.friction_regularization_m_s
 LOAD_N = 2.0e4
 LOAD_TORQUE_NM = 67.0e3  # 20 kN at the edge's 3.35 m lever near theta1 = 0

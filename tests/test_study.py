@@ -119,14 +119,15 @@ def test_samples_and_seed_override_and_dump_round_trip():
      "'nmpc.problem'; did you mean 'q_weight'?"),
     ("parameters: [{path: nmpc.problem, low: 0.0, high: 1.0}]",
      "'nmpc.problem' is a section, not a field"),
-    ("parameters: [{path: nmpc.problem.q_weight, low: 2.0, high: 1.0}]", "uniform needs low < high"),
+    ("parameters: [{path: nmpc.problem.q_weight, low: 2.0, high: 1.0}]",
+     "uniform needs low < high"),
     ("parameters: [{path: nmpc.problem.q_weight, high: 1.0}]", "low = None is invalid"),
     ("parameters: [{path: nmpc.problem.q_weight, distribution: normal, mean: 1.0, std: 0.0}]",
      "std = 0.0 is invalid"),
     ("parameters: [{path: nmpc.problem.q_weight, distribution: normal, mean: 1.0, std: 1.0, "
      "clip: [2.0]}]", "clip = [2.0] is invalid"),
-    ("parameters: [{path: nmpc.problem.q_weight, distribution: gamma}]", "distribution = 'gamma' is "
-                                                                 "invalid"),
+    ("parameters: [{path: nmpc.problem.q_weight, distribution: gamma}]",
+     "distribution = 'gamma' is invalid"),
     ("parameters: [{path: estimator.enabled, low: 0.0, high: 1.0}]",
      "a uniform draw needs a number field, and estimator.enabled is a boolean"),
     ("parameters: [{path: nmpc.model.substeps, distribution: choice, choices: [6, 7.5]}]",
@@ -135,9 +136,11 @@ def test_samples_and_seed_override_and_dump_round_trip():
      "choice needs at least one value"),
     ("parameters: [{path: nmpc.problem.q_weight, distribution: choice, choices: [1.0], low: 0.0}]",
      "'low' does not apply to a choice distribution"),
-    ("parameters: [{path: nmpc.problem.q_weight, paths: [nmpc.problem.r_weight], low: 0.0, high: 1.0}]",
+    ("parameters: [{path: nmpc.problem.q_weight, paths: [nmpc.problem.r_weight], low: 0.0, "
+     "high: 1.0}]",
      "give exactly one of 'path'"),
-    ("parameters: [{path: nmpc.problem.q_weight, low: 0.0, high: 1.0}, {path: nmpc.problem.q_weight, low: 0.0, "
+    ("parameters: [{path: nmpc.problem.q_weight, low: 0.0, high: 1.0}, "
+     "{path: nmpc.problem.q_weight, low: 0.0, "
      "high: 1.0, name: q2}]", "sets 'nmpc.problem.q_weight', which parameters[0] sets already"),
     ("parameters: [{path: nmpc.problem.q_weight, low: 0.0, high: 1.0, name: seed}]",
      "name 'seed' is taken"),

@@ -50,8 +50,8 @@ METRIC_NOTES = {
     "joint_constrained_solves": "solves that solved the program with the joint-range "
                                 "constraint (nmpc.problem.joint_range_constraint)",
     "deadline_misses": "solves that returned later than nmpc.timing.deadline_ms after they "
-                       "started (wall_ms > deadline_ms); deadline_overshoot_max_ms is max(wall_ms - "
-                       "deadline_ms), negative when every solve kept it",
+                       "started (wall_ms > deadline_ms); deadline_overshoot_max_ms is "
+                       "max(wall_ms - deadline_ms), negative when every solve kept it",
     "deadline_stops": "solves stopped at the deadline (they returned within it and applied "
                       "their best feasible plan, or the shifted plan: see solver_failures)",
     "preparation_ms": "solver !Rti with its preparation: wall time of the preparation "

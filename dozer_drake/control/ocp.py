@@ -98,8 +98,8 @@ class Ocp:
         + W (ref_Np - theta_Np)^2,
     the input held at u_{Nc-1} after the control horizon (so eq. 15's n = Nc term is zero),
     subject to u in [-1, 1] and theta_k inside the stroke's joint range. The weights carry the
-    settings' `cost_scale` (OcpSettings), which leaves the minimiser unchanged and puts the values near one
-    for the solvers' tolerances.
+    settings' `cost_scale` (OcpSettings), which leaves the minimiser unchanged and puts the
+    values near one for the solvers' tolerances.
     """
 
     prediction_horizon: int

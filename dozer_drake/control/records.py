@@ -73,13 +73,13 @@ class SolveRecord:
     sensitivities): the rest is the solver and its callbacks. For the CasADi peer, whose model
     runs inside IPOPT, only the rollouts of our warm start and plan checks."""
     joint_constrained: bool = False
-    """The program with the joint-range constraint was solved (see nmpc.problem.joint_range_constraint):
-    always, or because the plan of the program without it left the joint range."""
+    """The program with the joint-range constraint was solved (see
+    nmpc.problem.joint_range_constraint): always, or because the plan of the program without it left the joint range."""
     # Fields added later go at the end: a record's vector (and a CSV of records) keeps the
     # older fields' positions.
     deadline_stop: bool = False
-    """The solve was stopped at nmpc.timing.deadline_ms and applied its best feasible plan so far (if
-    better than the shifted plan; else the shifted plan, a fallback)."""
+    """The solve was stopped at nmpc.timing.deadline_ms and applied its best feasible plan so
+    far (if better than the shifted plan; else the shifted plan, a fallback)."""
     delay_ms: float = 0.0
     """Computation delay applied in the simulation: the command of this solve acts this long
     after time_s (nmpc.timing.command_timing: 0 for "start", Ts for "next_sample", the measured wall
