@@ -23,7 +23,7 @@ TIMING_COLUMNS = ("sim_wall_s", "realtime_factor", "model_time_share", "rollout_
                   "delay_ms_median", "delay_ms_max")
 """Columns that depend on the machine and its load (with every `solve_ms_*` column): a study
 rerun with the same seed reproduces every other column bit for bit, as long as no solve
-reaches the wall-clock deadline (`nmpc.deadline_ms: .inf` makes sure of it; the
+reaches the wall-clock deadline (`nmpc.timing.deadline_ms: .inf` makes sure of it; the
 `deadline_stops` column says whether any did)."""
 
 SUMMARY_PERCENTILES = {"p50": 50.0, "p95": 95.0, "max": 100.0}
