@@ -155,8 +155,8 @@ def run_to_folder(scenario: str | Scenario, out_dir: str | Path | None = None,
     (`write_run_outputs`), the figures for its controller (`plotting.plot_run`) and, with
     use_meshcat or a given meshcat, a Meshcat recording (meshcat.html) showing the ground as
     cut, the blade edge's world path and its desired path (`visualization.draw_run`). out_dir
-    defaults to out/<scenario name>; progress and realtime_rate (watch the run live in the meshcat at that rate) are passed to
-    `simulate`."""
+    defaults to out/<scenario name>; progress and realtime_rate (watch the run live in the
+    meshcat at that rate) are passed to `simulate`."""
     from dozer_drake.analysis import plotting
     from dozer_drake.analysis import visualization
 
