@@ -227,8 +227,6 @@ def _richardson_difference(model, x0, inputs, h):
 def test_sensitivities_equal_finite_differences(name, x0, inputs, backend):
     """The sensitivities of either backend against central differences of the (numpy)
     rollout."""
-    if backend == "numba":
-        pytest.importorskip("numba")
     model = _model()
     states, sensitivity = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING,
                                                 backend).rollout_with_sensitivity(x0, inputs, NP)
@@ -362,18 +360,33 @@ def test_default_smoothing_deadband_leak_is_bounded():
     assert creep_bound < 2e-4  # 0.7 mm at the edge over the horizon: a small leak
 
 
+def _into_the_end_stop(end):
+    """From 0.01 rad short of a stroke end, the valve fully open towards it: (x0, inputs, the
+    joint angle at that end, the accurate rollout at 100 RK4 substeps)."""
+    lo, hi = physics.joint_range(P.arm, P.cylinder)
+    theta0, u, limit = (hi - 0.01, -1.0, hi) if end == "full retraction" else (lo + 0.01, 1.0,
+                                                                                lo)
+    x0, inputs = _holding_state(theta0), np.full(NC, u)
+    return x0, inputs, limit, _model(substeps=100).rollout(x0, inputs, NP)
+
+
+@pytest.mark.parametrize("end", ["full retraction", "full extension"])
+def test_accurate_rollout_into_the_end_stop_rests_on_it(end):
+    """The set-up of the known limit below: at 100 substeps the rollout stays finite, runs into
+    the stop and rests on it within 1e-3 rad."""
+    _, _, limit, accurate = _into_the_end_stop(end)
+    assert np.all(np.isfinite(accurate))
+    assert abs(accurate[-1, 0] - limit) < 1e-3
+
+
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollout
 @stroke_end_stall
 @pytest.mark.parametrize("end", ["full retraction", "full extension"])
 def test_rollout_into_the_end_stop_stays_bounded(end):
-    lo, hi = physics.joint_range(P.arm, P.cylinder)
-    theta0, u, limit = (hi - 0.01, -1.0, hi) if end == "full retraction" else (lo + 0.01, 1.0,
-                                                                                lo)
-    x0 = _holding_state(theta0)
-    accurate = _model(substeps=100).rollout(x0, np.full(NC, u), NP)
-    # The accurate rollout runs into the stop and rests on it within 1e-3 rad.
-    assert abs(accurate[-1, 0] - limit) < 1e-3
-    states = _model().rollout(x0, np.full(NC, u), NP)
+    """The limit itself: the controller's 6 substeps follow the accurate rollout (its set-up is
+    the test above)."""
+    x0, inputs, _, accurate = _into_the_end_stop(end)
+    states = _model().rollout(x0, inputs, NP)
     assert np.all(np.isfinite(states))
     assert np.max(np.abs(states[:, 0] - accurate[:, 0])) < 1e-3
 
@@ -383,7 +396,6 @@ def test_rollout_into_the_end_stop_stays_bounded(end):
 def test_compiled_and_numpy_rollouts_agree(name, x0, inputs):
     """Issue 4: the numba-compiled rollout and the numpy one (the same functions) agree in value
     and sensitivity to 1e-9 relative, with a load torque and a body pitch in the model too."""
-    pytest.importorskip("numba")
     results = []
     for backend in ("numpy", "numba"):
         model = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, backend)
@@ -406,8 +418,6 @@ def test_state_sensitivities_equal_finite_differences(name, x0, inputs, backend)
     """d x_k / d x0 (the real-time iteration's preparation phase) against Richardson-extrapolated
     central differences of the numpy rollout in each state, with a load torque and a pitch;
     the input sensitivities of the same call equal `rollout_with_sensitivity`'s."""
-    if backend == "numba":
-        pytest.importorskip("numba")
     model = _model()
     tau_ext, pitch = 3.0e4, -0.04
     tested = make_prediction_model(P, TS, SETTINGS.substeps, DEFAULT_SMOOTHING, backend)
@@ -548,7 +558,6 @@ def test_compiled_cache_lives_in_the_user_cache_folder_keyed_by_the_sources(tmp_
 
     import dozer_drake
 
-    pytest.importorskip("numba")
     package = Path(dozer_drake.__file__).parent
     start = time.time()
     environment = {**os.environ, "DOZER_DRAKE_CACHE_DIR": str(tmp_path),
