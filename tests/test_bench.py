@@ -1,6 +1,7 @@
 """`python -m dozer_drake.bench` on a short scenario: the JSON rows it writes, their statistics
 against the runs they summarise, the same-run ratio to the CasADi peer, and the solver floor."""
 
+import io
 import json
 
 import numpy as np
@@ -34,8 +35,10 @@ def rows(tmp_path_factory):
     scenario_file = folder / "short_bench.yaml"
     scenario_file.write_text(SHORT)
     json_file = folder / "rows.json"
-    assert bench.main(["--scenarios", str(scenario_file), "--configs", "drake-snopt",
-                       "casadi-ipopt", "--repeats", "2", "--json", str(json_file)]) == 0
+    status = bench.main(["--scenarios", str(scenario_file), "--configs", "drake-snopt",
+                         "casadi-ipopt", "--repeats", "2", "--json", str(json_file)])
+    if status != 0:  # not an AssertionError: the xfail below must not take it for its limit
+        raise RuntimeError(f"bench.main returned {status}")
     return json.loads(json_file.read_text())
 
 
@@ -57,8 +60,12 @@ def test_rows_have_the_issue_keys_and_summarise_their_runs(rows):
 def test_peer_solves_the_same_problem_and_its_ratio_is_measured_in_the_same_run(rows):
     ours, peer = rows
     # The same OCP (tests/test_casadi_peer.py checks the costs at random plans); that the two
-    # closed loops also agree is a known limit while lowering fast (the next test).
-    assert ours["edge_dz_vs_snopt_max_m"] == 0.0
+    # closed loops also agree is a known limit while lowering fast (the last test). The edge's
+    # difference is against the same repeat's drake-snopt run: with a time-domain reference
+    # both errors are z(t) - z_ref(t) at the same t, so max |dz| >= | max |e| - max |e_snopt| |.
+    for peer_run, our_run in zip(peer["per_run"], ours["per_run"], strict=True):
+        assert peer_run["edge_dz_vs_snopt_max_m"] >= abs(
+            peer_run["world_error_max_m"] - our_run["world_error_max_m"]) - 1e-12  # rounding
     assert peer["solve_ms_median_ratio"] == pytest.approx(
         peer["solve_ms_median"] / ours["solve_ms_median"])
     assert peer["solve_ms_p99_ratio"] == pytest.approx(
@@ -127,8 +134,6 @@ def test_scaling_fields_keep_the_weight_spread():
 
 
 def test_configurations_without_their_extra_are_skipped_by_name(monkeypatch):
-    import io
-
     monkeypatch.setattr(bench, "missing_extra",
                         lambda c: "acados" if c.startswith("acados") else None)
     stream = io.StringIO()
@@ -139,13 +144,37 @@ def test_configurations_without_their_extra_are_skipped_by_name(monkeypatch):
                                  "'dozer_drake[acados]'): skipping acados-rti, acados-sqp\n")
 
 
-@pytest.mark.xfail(strict=True, reason=(
+def test_edge_difference_is_against_the_snopt_run_of_the_same_repeat(monkeypatch):
+    """`edge_dz_vs_snopt_max_m` of every run: max |z - z_snopt| against drake-snopt's run of the
+    same repeat (drake-snopt runs first whatever the order asked for), 0 for drake-snopt's own;
+    the row's value is the median over the repeats. Edge logs made up here, one per run."""
+    edges = {("drake-snopt", 0): [0.0, 1.0, 2.0], ("casadi-ipopt", 0): [0.0, 1.5, 2.0],
+             ("drake-snopt", 1): [0.0, 2.0, 4.0], ("casadi-ipopt", 1): [0.25, 2.0, 4.0]}
+    calls = []
+
+    def run_once(name, config):
+        repeat = sum(c == config for c in calls)
+        calls.append(config)
+        stats = {key: 1.0 for key in bench.STAT_KEYS} | {"edge_dz_vs_snopt_max_m": None}
+        return stats, np.array(edges[config, repeat])
+
+    monkeypatch.setattr(bench, "run_once", run_once)
+    rows = bench.benchmark(["s"], ["casadi-ipopt", "drake-snopt"], repeats=2,
+                           stream=io.StringIO())
+    assert calls == ["drake-snopt", "casadi-ipopt"] * 2
+    peer, ours = rows  # in the order asked for
+    assert [r["edge_dz_vs_snopt_max_m"] for r in peer["per_run"]] == [0.5, 0.25]
+    assert [r["edge_dz_vs_snopt_max_m"] for r in ours["per_run"]] == [0.0, 0.0]
+    assert peer["edge_dz_vs_snopt_max_m"] == pytest.approx(0.375)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "issue 12, open: while the blade is lowered fast the model's make-up valve opens, whose "
     "stiffness (up to 8000 1/s) RK4 at Ts / 6 does not resolve; on two such solves SNOPT and "
     "IPOPT stop at points a few percent apart in cost, and the closed loops part by 0.8 mm "
     "(0.04 mm in their largest error). With the square-root rounding they agreed to 1e-6 m, "
     "but it leaked oil at rest (model.prediction)"))
 def test_snopt_and_the_ipopt_peer_close_the_same_loop(rows):
-    ours, peer = rows
-    assert ours["edge_dz_vs_snopt_max_m"] == 0.0
+    # Its set-up, the rows and their edge difference, is checked by the tests above.
+    peer = rows[1]
     assert peer["edge_dz_vs_snopt_max_m"] < 1e-6
