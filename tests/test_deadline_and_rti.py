@@ -140,28 +140,35 @@ def test_a_short_deadline_is_honoured_and_applies_a_feasible_plan(solver, monkey
 
 def test_a_deadline_not_reached_changes_nothing():
     """A deadline not reached changes nothing: the plans equal those of no deadline at all,
-    bit for bit."""
+    bit for bit. The solve is deterministic: one that a loaded machine held past the deadline
+    (40 ms, for a solve of about 2 ms) is repeated, five tries in all."""
     bounded = NmpcController(P, Nmpc(deadline_ms=1e3 * TS), JOINT_RANGE)
     unbounded = NmpcController(P, Nmpc(deadline_ms=math.inf), JOINT_RANGE)
     state, reference = holding_state_pa(0.05), np.linspace(0.052, 0.07, NP)
     for controller in (bounded, unbounded):  # first solves (cold caches) out of the way
         controller.solve(0.0, state, reference, 0.0, np.zeros(NC))
-    a, record = bounded.solve(0.0, state, reference, 0.0, np.zeros(NC))
     b, _ = unbounded.solve(0.0, state, reference, 0.0, np.zeros(NC))
-    if record.deadline_stop:
-        pytest.skip(f"the machine took {record.wall_ms:.0f} ms for a solve of about 2 ms")
+    walls = []
+    for _ in range(5):
+        a, record = bounded.solve(0.0, state, reference, 0.0, np.zeros(NC))
+        walls.append(record.wall_ms)
+        if not record.deadline_stop:
+            break
+    assert not record.deadline_stop, f"every try reached the deadline: {walls} ms"
     np.testing.assert_array_equal(a, b)
 
 
 def test_deadline_before_the_first_rollout_applies_the_shifted_plan():
     """With no time for a single rollout the shifted plan is applied, and counted."""
-    controller = NmpcController(P, Nmpc(deadline_ms=1e-3 * DEADLINE_RESERVE_S * 1e3 * 0.5),
-                                JOINT_RANGE)
+    # Just under the wind-down reserve: the reserve alone leaves no time for a rollout (without
+    # it, 0.27 ms is time for one on a warm controller).
+    controller = NmpcController(P, Nmpc(deadline_ms=0.9 * 1e3 * DEADLINE_RESERVE_S), JOINT_RANGE)
     previous = np.array([0.1, 0.2, 0.3, 0.4, 0.5])
-    plan, record = controller.solve(0.0, holding_state_pa(0.05), np.full(NP, 0.06), 0.0,
-                                    previous)
-    assert record.deadline_stop and record.fallback and record.cost_evaluations == 0
-    np.testing.assert_array_equal(plan, shifted_plan(previous))
+    for _ in range(3):  # the first solve, cold, and two warm ones
+        plan, record = controller.solve(0.0, holding_state_pa(0.05), np.full(NP, 0.06), 0.0,
+                                        previous)
+        assert record.deadline_stop and record.fallback and record.cost_evaluations == 0
+        np.testing.assert_array_equal(plan, [0.2, 0.3, 0.4, 0.5, 0.5])
 
 
 # --- The real-time iteration --------------------------------------------------------------
@@ -351,7 +358,9 @@ def test_prepared_rti_closed_loop_on_the_prediction_model_converges():
                                         prepared=prepared)
         assert record.success and not record.fallback, record
         assert record.prepared == (k > 0)
-        assert record.cost_evaluations == (0 if k > 0 else record.cost_evaluations)
+        # The first solve rolls the model out itself; a prepared one only applies the
+        # linearisation prepared for it, without a rollout.
+        assert (record.cost_evaluations == 0) == (k > 0), record
         prepared, rollouts = controller.prepare(to_model(to_measured(x)), reference, 0.0, 0.0,
                                                 plan, previous_reference=previous_reference)
         assert prepared is not None and 1 <= rollouts <= 5
