@@ -115,7 +115,10 @@ def test_acados_reaches_snopts_plan(snopt_solution, solver):
     start = np.zeros(NC) if solver == "acados-sqp" else plan_snopt
     result = peer.backend.solve_program(problem, start, True)
     assert result.success, result
-    assert result.iterations == (1 if solver == "acados-rti" else result.iterations) >= 1
+    if solver == "acados-rti":
+        assert result.iterations == 1
+    else:  # from the zero plan a single Gauss-Newton step does not reach the optimum
+        assert 1 < result.iterations <= settings.max_iterations
     # acados's SQP stops at its stationarity tolerance, where the plan may still move by a few
     # 1e-4 (its stopping point moved by 3e-4 when its initial guess's states came from the
     # compiled rollout instead of CasADi's, the same model rounded differently); the cost,
