@@ -4,7 +4,7 @@ run's data (the Figure's line data, not pixels)."""
 import copy
 import csv
 import dataclasses
-from types import SimpleNamespace
+import math
 
 import numpy as np
 import pytest
@@ -52,15 +52,24 @@ def test_solve_time_figure_shows_solves_csv_against_the_sample_time(trench):
     np.testing.assert_array_equal(solves.get_ydata(), [float(r["wall_ms"]) for r in rows])
     (sample_time,) = _lines(fig, "sample time Ts")
     np.testing.assert_allclose(sample_time.get_ydata(), [40.0, 40.0])
-    assert not _lines(fig, "deadline") or getattr(trench.result.scenario.nmpc, "deadline_ms")
+    # The trench sets no deadline: the default, half the 40 ms sample time.
+    assert trench.result.scenario.nmpc.deadline_ms == 0.0
+    (deadline,) = _lines(fig, "deadline 20 ms")
+    np.testing.assert_allclose(deadline.get_ydata(), [20.0, 20.0])
 
 
-def test_solve_time_figure_draws_the_deadline_when_the_scenario_has_one(trench):
+@pytest.mark.parametrize("deadline_ms, drawn", [(25.0, [25.0, 25.0]), (math.inf, None)])
+def test_solve_time_figure_draws_the_deadline_the_scenario_sets(trench, deadline_ms, drawn):
+    """A deadline set in the scenario is drawn where it is; none (inf) draws no line."""
     scenario = copy.copy(trench.result.scenario)
-    scenario.nmpc = SimpleNamespace(**vars(trench.result.scenario.nmpc) | {"deadline_ms": 25.0})
+    scenario.nmpc = dataclasses.replace(scenario.nmpc, deadline_ms=deadline_ms)
     fig = plotting.solve_times_figure(dataclasses.replace(trench.result, scenario=scenario))
-    (deadline,) = _lines(fig, "deadline")
-    np.testing.assert_allclose(deadline.get_ydata(), [25.0, 25.0])
+    lines = _lines(fig, "deadline")
+    if drawn is None:
+        assert lines == []
+    else:
+        (deadline,) = lines
+        np.testing.assert_allclose(deadline.get_ydata(), drawn)
 
 
 @pytest.mark.parametrize("run_name, bound_mm", [("stationary", 4.0), ("trench", 7.0)])

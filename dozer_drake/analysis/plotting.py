@@ -8,6 +8,7 @@ solver), and each PNG carries the full scenario YAML (parameters included) in it
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -260,7 +261,7 @@ def plot_valve_pressures(result: SimulationResult, path: Path) -> Path:
 
 def solve_times_figure(result: SimulationResult) -> Figure:
     """Each NMPC solve's wall time over the run (the rows of solves.csv), against the sample
-    time Ts and, where the scenario sets one, the solve deadline."""
+    time Ts and the solve deadline (Nmpc.deadline_s: Ts / 2 unless set; none if inf)."""
     log, settings = result.solve_log, result.scenario.nmpc
     fig, (ax,) = _figure(1)
     t, wall = log.array("time_s"), log.array("wall_ms")
@@ -272,8 +273,8 @@ def solve_times_figure(result: SimulationResult) -> Figure:
                 label=f"fallback to the shifted plan ({int(np.sum(fallback))})")
     ax.axhline(1e3 * settings.sample_time_s, color="k", lw=1.2,
                label=f"sample time Ts = {1e3 * settings.sample_time_s:g} ms")
-    deadline_ms = getattr(settings, "deadline_ms", None)
-    if deadline_ms:
+    deadline_ms = 1e3 * settings.deadline_s
+    if math.isfinite(deadline_ms):
         ax.axhline(deadline_ms, color="C3", lw=1.2, ls="--", label=f"deadline {deadline_ms:g} ms")
     ax.set_yscale("log")
     ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
