@@ -6,6 +6,7 @@ import functools
 
 import numpy as np
 import pytest
+from known_limits import set_up
 
 from dozer_drake.analysis.outputs import resolve_scenario
 from dozer_drake.reference import DesiredElevation
@@ -76,9 +77,17 @@ def test_trench_tracks_within_7_mm():
 def test_load_shows_the_papers_defect():
     """Paper's load test: a 20 kN downward edge force the NMPC's model does not know
     (tau_ext = 0) leaves a tracking error beyond 10 mm."""
-    scenario, result, error = _run("load")
-    assert scenario.edge_load.downward_force_n == 2.0e4
+    with set_up():  # the run and its checks (also the next test's): not the limit
+        scenario, result, error = _run("load")
+        _check_the_papers_load(scenario, result)
     assert np.max(np.abs(error)) > 10e-3
+
+
+def _check_the_papers_load(scenario, result):
+    """The paper's 20 kN pulls the edge down throughout the run, as the plant's input logs."""
+    assert scenario.edge_load.downward_force_n == 2.0e4
+    force = result.logs["edge_force"]
+    np.testing.assert_array_equal(force, np.tile([0.0, -2.0e4], (len(force), 1)))
 
 
 def test_load_degrades_the_papers_controller():
@@ -86,6 +95,7 @@ def test_load_degrades_the_papers_controller():
     RMS error of scenario 1 and leaves a standing sag while the blade holds still at the end."""
     _, _, still = _run("stationary")
     scenario, result, loaded = _run("load")
+    _check_the_papers_load(scenario, result)
     t = result.logs["time"]
     assert np.sqrt(np.mean(loaded**2)) > 3.0 * np.sqrt(np.mean(still**2))
     assert np.min(loaded[t >= 8.0]) < -0.8e-3  # the blade sags (below its reference)
