@@ -74,7 +74,14 @@ class _Preconditioned:
     def at(cls, problem: ShootingProblem, start) -> _Preconditioned:
         start = np.asarray(start, dtype=float)
         factor = np.linalg.cholesky(problem.gauss_newton_hessian(start))
-        return cls(problem, start, np.linalg.inv(factor).T)
+        transform = np.linalg.inv(factor).T
+        if not np.all(np.isfinite(transform)):
+            # The start's rollout diverged (into an end stop, model.prediction). Drake's check of
+            # the box's coefficients would raise SystemExit, which ends the simulation; solve_ocp
+            # applies the shifted plan on a LinAlgError.
+            raise np.linalg.LinAlgError("the preconditioner at the start is not finite (its "
+                                        "rollout diverged)")
+        return cls(problem, start, transform)
 
     def inputs_from(self, z) -> np.ndarray:
         return self.start + self.transform @ z
