@@ -15,12 +15,14 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from nmpc_states import holding_state_pa, to_measured, to_model
 
+from dozer_drake.analysis.outputs import prepare_scenario
 from dozer_drake.control.records import SolveLog, SolveRecord
-from dozer_drake.model import physics
+from dozer_drake.model import kinematics, physics
 from dozer_drake.systems.nmpc import NmpcController
 from dozer_drake.parameters import MachineParams
 from dozer_drake.model.prediction import ModelSmoothing, PredictionModel
 from dozer_drake.scenario import Nmpc
+from dozer_drake.simulation import simulate
 
 P = MachineParams()
 SETTINGS = Nmpc(deadline_ms=math.inf)
@@ -163,6 +165,68 @@ def test_joint_range_constraint_near_the_stroke_end(controller):
     theta = _independent_model().rollout(to_model(state), plan, NP)[:, 0]
     assert np.max(theta) <= hi + 1e-5
     assert theta[-1] > hi - 0.005  # it did move towards the limit
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollouts
+@pytest.mark.parametrize("solver", ["snopt", "ipopt"])
+def test_solve_whose_warm_start_diverges_in_the_end_stop_applies_the_shifted_plan(solver):
+    """The known limit above from a raising warm start: 0.01 rad short of full retraction the
+    shifted previous plan drives the piston into the stop, where the controller's rollout of it
+    diverges. The solve still returns (no exception leaves it), applies the shifted plan and
+    records a fallback: no NaN reaches the command."""
+    controller = NmpcController(P, dataclasses.replace(SETTINGS, solver=solver), JOINT_RANGE)
+    hi = JOINT_RANGE[1]
+    state, previous = holding_state_pa(hi - 0.01), np.array([-0.3, -0.5, -0.6, -0.7, -0.8])
+    shifted = np.array([-0.5, -0.6, -0.7, -0.8, -0.8])  # u_1..u_4, u_4 held
+    # The case this is about: the model's rollout of the warm start diverges, to a NaN or far
+    # past the stop (at 100 substeps it rests on the stop within 1e-3 rad, test_prediction.py).
+    theta = _independent_model().rollout(to_model(state), shifted, NP)[:, 0]
+    assert not (np.all(np.isfinite(theta)) and np.max(theta) < hi + 0.01)
+    plan, record = controller.solve(0.0, state, np.full(NP, hi + 0.1), 0.0, previous)
+    assert record.fallback and not record.success, record
+    np.testing.assert_array_equal(plan, shifted)
+    assert record.command == -0.5
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the overflow of the diverging rollouts
+def test_closed_loop_into_the_stroke_end_keeps_the_blade_safe():
+    """The plant (MultibodyPlant, hydraulics, valve) and the NMPC, the reference rising to
+    0.5 mm below the highest edge elevation the stroke allows (a reference the scenario
+    accepts): the blade runs into the full-retraction stop, where the solves' rollouts diverge
+    and they fall back. The run goes on, the command stays finite in [-1, 1], the piston inside
+    the stroke up to the stop's deflection, and the pressures between the make-up valve's
+    and the relief valve's limits."""
+    arm, cyl = P.arm, P.cylinder
+    hi = JOINT_RANGE[1]
+    top = kinematics.edge_in_world(arm, [0.0, 0.0, 0.0], hi)[1] - 0.5e-3
+    scenario = prepare_scenario("stationary", overrides={
+        "duration_s": 1.2, "reference.at": [0.0, 0.2, 0.6],
+        "reference.elevation_m": [1.05, 1.05, float(top)], "nmpc.deadline_ms": math.inf})
+    assert scenario.plant == P  # the bounds below are the default machine's
+    result = simulate(scenario)
+    logs, records = result.logs, result.solve_log.records
+    assert logs["time"][-1] == pytest.approx(scenario.duration_s)
+    assert any(r.fallback for r in records)  # the loop did reach the stop's divergence
+    commands = logs["command"][:, 0]
+    assert np.all(np.isfinite(commands)) and np.all(np.abs(commands) <= 1.0)
+    # The stop's deflection: the largest force the oil and the blade's weight can put on the
+    # piston (the relief pressure on the full piston area, the arm's whole weight through the
+    # moment arm) over the stop's stiffness, doubled (a suddenly applied force overshoots to
+    # twice its static deflection; the stop's damping only lowers that).
+    weight = arm.mass_kg * physics.GRAVITY_M_S2 * arm.com_distance_m / (
+        cyl.count * abs(physics.moment_arm(arm, hi)))
+    deflection = 2.0 * (cyl.relief_pressure_pa * cyl.area_a_m2 + weight) / (
+        cyl.end_stop_stiffness_n_m)
+    piston = logs["piston"][:, 0]
+    assert np.min(piston) < 0.01  # within 1 cm of full retraction (x = 0)
+    assert -deflection <= np.min(piston) and np.max(piston) <= cyl.stroke_m + deflection
+    # A chamber falls below the return pressure only by the make-up valve's depression at its
+    # flow, 0.5 MPa at the rated flow Q_N (the conductance's definition); it rises above the
+    # relief setting only while the relief valve passes flow.
+    depression = P.valve.rated_flow_m3_s / cyl.makeup_conductance_m3_s_pa
+    pressures = logs["pressures"]
+    assert np.all(pressures >= cyl.return_pressure_pa - depression)
+    assert np.all(pressures <= cyl.relief_pressure_pa)
 
 
 @pytest.mark.parametrize("upper_margin_rad, constrained", [(0.3, False), (0.004, True)])
