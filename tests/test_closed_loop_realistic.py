@@ -12,11 +12,12 @@ import functools
 import numpy as np
 import pytest
 
-from dozer_drake.analysis.outputs import prepare_scenario
+from dozer_drake.build.scenario_physics import desired_elevation
+from dozer_drake.loading import load_scenario
 from dozer_drake.simulation import simulate
 
 DURATION_S = 3.0
-BASE = {"duration_s": DURATION_S, "nmpc.deadline_ms": ".inf"}
+BASE = {"duration_s": DURATION_S, "nmpc.timing.deadline_ms": ".inf"}
 # Ideal sensors (no noise, bias or quantisation): what remains is the delays' effect alone,
 # and a run is deterministic (the same as diagrams/delay_compensation.py's "ideal").
 IDEAL_SENSORS = {
@@ -33,9 +34,9 @@ DELAYS = IDEAL_SENSORS | {"delays.measurement_s": 0.01, "delays.valve_dead_time_
 MISMATCH = {"model_error": "{arm.mass_kg: 1.2}"}
 RUNS = {
     "snopt": {},
-    "rti": {"nmpc.solver": "rti"},
+    "rti": {"nmpc.solver": "!Rti {}"},
     "snopt mismatch": MISMATCH,
-    "rti mismatch": MISMATCH | {"nmpc.solver": "rti"},
+    "rti mismatch": MISMATCH | {"nmpc.solver": "!Rti {}"},
     "delays": DELAYS | {"delays.compensate": False},
     "delays compensated": DELAYS | {"delays.compensate": True},
 }
@@ -44,7 +45,7 @@ RUNS = {
 @functools.cache
 def _run(label: str):
     """The stationary scenario's run `label` (RUNS), once per session."""
-    result = simulate(prepare_scenario("stationary", overrides=BASE | RUNS[label]))
+    result = simulate(load_scenario("stationary", overrides=BASE | RUNS[label]))
     assert result.logs["time"][-1] == pytest.approx(DURATION_S)
     return result
 
@@ -60,7 +61,7 @@ def _rms_error_m(result) -> float:
 def _max_reference_speed_m_s(scenario) -> float:
     """|dz_ref/dt| at most over the run, by differences of the scenario's reference on 1 ms."""
     t = np.arange(0.0, scenario.duration_s + 5e-4, 1e-3)
-    return float(np.max(np.abs(np.diff(scenario.reference.desired_elevation()(t)))) / 1e-3)
+    return float(np.max(np.abs(np.diff(desired_elevation(scenario.reference)(t)))) / 1e-3)
 
 
 # --- Sensors and delays, with and without the compensator ---------------------------------
@@ -123,7 +124,7 @@ def test_rti_on_the_plant_tracks_as_snopt_with_every_solve_after_the_first_prepa
     # reference is 8.1 cm below its start.
     edge_z = rti.logs["edge_position"][:, 1]
     assert edge_z[0] - edge_z[-1] > 0.07
-    log, settings = rti.solve_log, rti.scenario.nmpc
+    log, settings = rti.solve_log, rti.scenario.nmpc.timing
     assert len(log) == round(DURATION_S / settings.sample_time_s)
     assert log.failures == 0
     # The first solve has no preparation (it runs its iterations at the measurement); every

@@ -17,14 +17,14 @@ from dozer_drake.control.ocp import DEADLINE_RESERVE_S, INPUT_BOUNDS
 from dozer_drake.control.records import QP_FAILED
 from dozer_drake.model import physics
 from dozer_drake.parameters import MachineParams
-from dozer_drake.scenario import Nmpc
+from dozer_drake.nmpc_settings import Nmpc, Rti, TimingSettings
 from dozer_drake.systems.nmpc import NmpcController
 
 P = MachineParams()
 JOINT_RANGE = physics.joint_range(P.arm, P.cylinder)
-RTI = Nmpc(solver="rti", deadline_ms=math.inf)
-NP, NC = RTI.prediction_horizon, RTI.control_horizon
-TOLERANCE = RTI.rti_step_tolerance
+RTI = Nmpc(solver=Rti(), timing=TimingSettings(deadline_ms=math.inf))
+NP, NC = RTI.problem.prediction_horizon, RTI.problem.control_horizon
+TOLERANCE = RTI.solver.step_tolerance
 X_REST = to_model(holding_state_pa(0.05))
 STEP_UP = np.full(NP, 0.07)
 """0.02 rad above the blade at rest: from u = 0 Gauss-Newton needs 5 iterations (the box
@@ -42,14 +42,15 @@ it, which leave a loaded machine 1.5 R or more of delay before the outcome could
 
 @pytest.fixture(scope="module")
 def controllers():
-    """Controllers by (rti_iterations, joint range), built once (the model compiles)."""
+    """Controllers by (Rti.iterations, joint range, QP solver), built once (the model
+    compiles)."""
     built = {}
 
     def get(iterations=1, joint_range=JOINT_RANGE, qp_solver="osqp"):
         key = (iterations, joint_range, qp_solver)
         if key not in built:
-            built[key] = NmpcController(P, dataclasses.replace(
-                RTI, rti_iterations=iterations, qp_solver=qp_solver), joint_range)
+            solver = dataclasses.replace(RTI.solver, iterations=iterations, qp_solver=qp_solver)
+            built[key] = NmpcController(P, dataclasses.replace(RTI, solver=solver), joint_range)
         return built[key]
 
     return get
@@ -125,7 +126,7 @@ def _accepted_fraction(before, after, step):
 
 @pytest.mark.parametrize("iterations", [1, 2, 4])
 def test_rti_iterations_qps_each_lowering_the_true_cost(iterations, controllers, monkeypatch):
-    """rti_iterations QPs, each at the plan the previous one accepted, each accepted step a
+    """Rti.iterations QPs, each at the plan the previous one accepted, each accepted step a
     halving of its QP step that lowers the true cost (the problem's cost of eq. 15 at the
     plans, on a fresh problem); the result's cost is the true cost of its plan, and the
     rollouts are one per QP's linearisation and one per line-search trial, nothing more."""
@@ -148,7 +149,7 @@ def test_rti_iterations_qps_each_lowering_the_true_cost(iterations, controllers,
 
 def test_iterations_stop_after_the_first_step_below_the_tolerance(controllers, monkeypatch):
     """Up to 10 iterations: they go on while the QP's step moves an input by at least
-    rti_step_tolerance and stop after the first that does not (before the 10)."""
+    Rti.step_tolerance and stop after the first that does not (before the 10)."""
     controller = controllers(10)
     calls = _spy_qp_steps(controller.backend, monkeypatch)
     result = controller.backend.iterate(controller.problem_at(X_REST, STEP_UP), np.zeros(NC))
