@@ -115,7 +115,8 @@ def test_acados_reaches_snopts_plan(snopt_solution, solver):
     the same OCP is a fixed point of that step, so one RTI call from it stays there."""
     pytest.importorskip("acados")
     plan_snopt, record_snopt = snopt_solution
-    peer = NmpcController(P, _with_solver(solver, joint_range_constraint="always"), JOINT_RANGE)
+    settings = _with_solver(solver, joint_range_constraint="always")
+    peer = NmpcController(P, settings, JOINT_RANGE)
     assert peer.backend.build_time_s > 0
     problem = peer.problem_at(model_state(*LOWERING), LOWERING_REFERENCE)
     start = np.zeros(NC) if solver == "acados-sqp" else plan_snopt
@@ -124,7 +125,7 @@ def test_acados_reaches_snopts_plan(snopt_solution, solver):
     if solver == "acados-rti":
         assert result.iterations == 1
     else:  # from the zero plan a single Gauss-Newton step does not reach the optimum
-        assert 1 < result.iterations <= settings.max_iterations
+        assert 1 < result.iterations <= settings.solver.max_iterations
     # acados's SQP stops at its stationarity tolerance, where the plan may still move by a few
     # 1e-4 (its stopping point moved by 3e-4 when its initial guess's states came from the
     # compiled rollout instead of CasADi's, the same model rounded differently); the cost,
