@@ -49,15 +49,14 @@ import pandas as pd
 from dozer_drake import sweep
 from dozer_drake.analysis.study_results import ResultsTable
 from dozer_drake.bench import machine_info
-from dozer_drake.study import load_study, study_path
+from dozer_drake.loading import load_scenario, load_study
 
 
 def warm_up() -> float:
     """A short NMPC run on this worker (imports, diagram build, compiled model loaded)."""
-    from dozer_drake.analysis.outputs import resolve_scenario
     from dozer_drake.simulation import simulate
 
-    return simulate(resolve_scenario("stationary", {"duration_s": 0.2})).wall_time_s
+    return simulate(load_scenario("stationary", overrides={"duration_s": 0.2})).wall_time_s
 
 
 SCENARIOS = ("trench", "stationary")
@@ -310,7 +309,7 @@ def main(argv=None) -> int:
                         help="measure what a run costs beyond its simulation and solves")
     args = parser.parse_args(argv)
     if args.overhead:
-        study = load_study(study_path(args.study), samples=args.samples)
+        study = load_study(args.study, samples=args.samples)
         result = overhead(study, args.workers[0], Path(args.out) / "overhead")
         print_overhead(result)
         (Path(args.out) / "overhead.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -325,7 +324,7 @@ def main(argv=None) -> int:
                 for i in range(0, args.table_rows, 1000)]
         (Path(args.out) / "table_bench.json").write_text(json.dumps(summary, indent=2) + "\n")
         return 0
-    study = load_study(study_path(args.study), samples=args.samples)
+    study = load_study(args.study, samples=args.samples)
     out = Path(args.out)
     machine = machine_info()
     print("sweep_bench: " + ", ".join(f"{k} {v}" for k, v in machine.items()), flush=True)

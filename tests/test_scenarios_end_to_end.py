@@ -6,8 +6,9 @@ import functools
 
 import numpy as np
 import pytest
+from known_limits import set_up
 
-from dozer_drake.analysis.outputs import resolve_scenario
+from dozer_drake.loading import load_scenario
 from dozer_drake.reference import DesiredElevation
 from dozer_drake.simulation import simulate
 
@@ -16,10 +17,10 @@ pytestmark = pytest.mark.slow
 
 @functools.cache
 def _run(name, estimator=False):
-    scenario = resolve_scenario(name)
+    scenario = load_scenario(name)
     if estimator:  # the offset-free variant of dozer_drake.compare
         scenario.estimator.enabled = True
-        scenario.nmpc.use_body_pitch = True
+        scenario.nmpc.model.use_body_pitch = True
     result = simulate(scenario)
     logs = result.logs
     t = logs["time"]
@@ -34,7 +35,7 @@ def _run(name, estimator=False):
     assert np.all(np.isfinite(commands)) and np.all(np.abs(commands) <= 1.0)
     records = result.solve_log.records
     # One solve per sample: at 0, Ts, ..., up to (not including) the end time.
-    assert len(records) == round(scenario.duration_s / scenario.nmpc.sample_time_s)
+    assert len(records) == round(scenario.duration_s / scenario.nmpc.timing.sample_time_s)
     print(f"\n{name}: max |e| = {1e3 * np.max(np.abs(error)):.2f} mm, rms "
           f"{1e3 * np.sqrt(np.mean(error**2)):.2f} mm, failures {result.solve_log.failures}, "
           f"wall {result.wall_time_s:.1f} s")
@@ -76,9 +77,17 @@ def test_trench_tracks_within_7_mm():
 def test_load_shows_the_papers_defect():
     """Paper's load test: a 20 kN downward edge force the NMPC's model does not know
     (tau_ext = 0) leaves a tracking error beyond 10 mm."""
-    scenario, result, error = _run("load")
-    assert scenario.edge_load.downward_force_n == 2.0e4
+    with set_up():  # the run and its checks (also the next test's): not the limit
+        scenario, result, error = _run("load")
+        _check_the_papers_load(scenario, result)
     assert np.max(np.abs(error)) > 10e-3
+
+
+def _check_the_papers_load(scenario, result):
+    """The paper's 20 kN pulls the edge down throughout the run, as the plant's input logs."""
+    assert scenario.edge_load.downward_force_n == 2.0e4
+    force = result.logs["edge_force"]
+    np.testing.assert_array_equal(force, np.tile([0.0, -2.0e4], (len(force), 1)))
 
 
 def test_load_degrades_the_papers_controller():
@@ -86,6 +95,7 @@ def test_load_degrades_the_papers_controller():
     RMS error of scenario 1 and leaves a standing sag while the blade holds still at the end."""
     _, _, still = _run("stationary")
     scenario, result, loaded = _run("load")
+    _check_the_papers_load(scenario, result)
     t = result.logs["time"]
     assert np.sqrt(np.mean(loaded**2)) > 3.0 * np.sqrt(np.mean(still**2))
     assert np.min(loaded[t >= 8.0]) < -0.8e-3  # the blade sags (below its reference)

@@ -6,7 +6,8 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from dozer_drake.diagram import build_diagram, set_initial_state
-from dozer_drake.scenario import Scenario, with_overrides
+from dozer_drake.loading import with_overrides
+from dozer_drake.scenario import Scenario
 from dozer_drake.simulation import simulate
 
 SENSED = {"controller": "nmpc", "sensors.enabled": True, "duration_s": 0.3}
@@ -86,8 +87,8 @@ def test_valve_sees_the_controllers_command_exactly_the_dead_time_later():
     dead time 25 ms does not divide Ts (40 ms), so a hold with another period also fails."""
     scenario = with_overrides(Scenario(), {"controller": "nmpc",
                                            "delays.valve_dead_time_s": 0.025,
-                                           "nmpc.deadline_ms": ".inf"})
-    ts, d = scenario.nmpc.sample_time_s, scenario.delays.valve_dead_time_s
+                                           "nmpc.timing.deadline_ms": ".inf"})
+    ts, d = scenario.nmpc.timing.sample_time_s, scenario.delays.valve_dead_time_s
     diagram = build_diagram(scenario)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -121,7 +122,7 @@ def test_sensed_run_is_reproducible_bit_for_bit_and_seeded():
     base = dict(SENSED, **{"delays.measurement_s": 0.01, "delays.valve_dead_time_s": 0.02,
                            "delays.compensate": True, "duration_s": 0.2,
                            # A wall-clock deadline would make a loaded machine's run differ.
-                           "nmpc.deadline_ms": ".inf"})
+                           "nmpc.timing.deadline_ms": ".inf"})
     first = simulate(with_overrides(Scenario(), base)).logs
     second = simulate(with_overrides(Scenario(), base)).logs
     other = simulate(with_overrides(Scenario(), dict(base, **{"sensors.seed": 1}))).logs

@@ -20,20 +20,20 @@ import pytest
 
 from dozer_drake import cli, sweep
 from dozer_drake.analysis.metrics import compute_metrics
-from dozer_drake.analysis.outputs import shipped_scenario_path
 from dozer_drake.analysis import study_results
 from dozer_drake.analysis.study_results import timing_column
 from dozer_drake.errors import UsageError
-from dozer_drake.scenario import dump_scenario, load_scenario
+from dozer_drake.loading import find_file, load_scenario, load_study
+from dozer_drake.scenario import dump_scenario
 from dozer_drake.simulation import simulate
-from dozer_drake.study import draw_samples, load_study, study_path
+from dozer_drake.study import draw_samples
 
 # Stationary for 1 s; the 20 t arm mass fails the model's check J >= m d^2 (a recorded
 # failure), the other choice runs.
 STUDY = """
 name: tiny
 scenarios: [stationary]
-overrides: {duration_s: 1.0, nmpc.deadline_ms: .inf}
+overrides: {duration_s: 1.0, nmpc.timing.deadline_ms: .inf}
 variants: {paper: {}}
 parameters:
   - {path: model.cylinder.bulk_modulus_pa, distribution: uniform, low: 0.7, high: 1.3,
@@ -186,7 +186,7 @@ def test_resume_after_the_client_died_mid_append_finds_every_finished_row(finish
 MOVING = """
 name: moving
 scenarios: [stationary]
-overrides: {duration_s: 0.5, nmpc.deadline_ms: .inf, reference.at: "[0.0, 0.5]",
+overrides: {duration_s: 0.5, nmpc.timing.deadline_ms: .inf, reference.at: "[0.0, 0.5]",
             reference.elevation_m: "[0.03, 0.0]"}
 parameters:
   - {path: model.cylinder.bulk_modulus_pa, distribution: uniform, low: 0.7, high: 1.3,
@@ -295,7 +295,7 @@ def test_a_worker_that_cannot_import_the_simulation_is_refused(error):
 
 def _scenario_file(path: Path, name: str, duration_s: float) -> Path:
     """The shipped stationary scenario under another name and duration."""
-    text = Path(shipped_scenario_path("stationary")).read_text()
+    text = find_file("scenario", "stationary").read_text()
     text = text.replace("name: stationary", f"name: {name}").replace(
         "duration_s: 10.0", f"duration_s: {duration_s}")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -337,7 +337,7 @@ def test_a_studys_scenario_files_are_found_relative_to_the_study_file(tmp_path, 
                        (elsewhere, "../studies/relative.yaml"),
                        (elsewhere, str(tmp_path / "studies" / "relative.yaml"))):
         monkeypatch.chdir(cwd)
-        bases = sweep.base_scenarios(load_study(study_path(given)))
+        bases = sweep.base_scenarios(load_study(given))
         assert list(bases) == [("short", "baseline"), ("stationary", "baseline")], (cwd, given)
         assert bases["short", "baseline"].duration_s == 0.5
         assert bases["stationary", "baseline"].duration_s == 10.0

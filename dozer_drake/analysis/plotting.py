@@ -8,6 +8,7 @@ solver), and each PNG carries the full scenario YAML (parameters included) in it
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
 
 from dozer_drake.analysis.ground_profile import ground_as_cut, original_ground_m
+from dozer_drake.build.scenario_physics import desired_elevation
+from dozer_drake.control.backends import solver_name
 from dozer_drake.scenario import dump_scenario
 from dozer_drake.simulation import SimulationResult
 
@@ -44,7 +47,7 @@ def _run_label(result: SimulationResult) -> str:
     """The scenario's name, with the NMPC's solver when it has one."""
     scenario = result.scenario
     if scenario.controller == "nmpc":
-        return f"{scenario.name} (NMPC, {scenario.nmpc.solver})"
+        return f"{scenario.name} (NMPC, {solver_name(scenario.nmpc.solver)})"
     return scenario.name
 
 
@@ -260,8 +263,8 @@ def plot_valve_pressures(result: SimulationResult, path: Path) -> Path:
 
 def solve_times_figure(result: SimulationResult) -> Figure:
     """Each NMPC solve's wall time over the run (the rows of solves.csv), against the sample
-    time Ts and, where the scenario sets one, the solve deadline."""
-    log, settings = result.solve_log, result.scenario.nmpc
+    time Ts and the solve deadline (TimingSettings.deadline_s: Ts / 2 unless set; none if inf)."""
+    log, settings = result.solve_log, result.scenario.nmpc.timing
     fig, (ax,) = _figure(1)
     t, wall = log.array("time_s"), log.array("wall_ms")
     ax.plot(t, wall, ".", color="C0", ms=3, label=f"solve wall time (median {np.median(wall):.3g} "
@@ -272,8 +275,8 @@ def solve_times_figure(result: SimulationResult) -> Figure:
                 label=f"fallback to the shifted plan ({int(np.sum(fallback))})")
     ax.axhline(1e3 * settings.sample_time_s, color="k", lw=1.2,
                label=f"sample time Ts = {1e3 * settings.sample_time_s:g} ms")
-    deadline_ms = getattr(settings, "deadline_ms", None)
-    if deadline_ms:
+    deadline_ms = 1e3 * settings.deadline_s
+    if math.isfinite(deadline_ms):
         ax.axhline(deadline_ms, color="C3", lw=1.2, ls="--", label=f"deadline {deadline_ms:g} ms")
     ax.set_yscale("log")
     ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
@@ -305,7 +308,7 @@ def cut_profile_figure(result: SimulationResult) -> Figure:
     ax.plot(x, cut, color=GROUND_COLOR, lw=3.0, label="ground as cut")
     ax.plot(x, original_ground_m(result.scenario, x), color=GROUND_COLOR, lw=1.2, ls="--",
             label="original ground")
-    desired = result.scenario.reference.desired_elevation()
+    desired = desired_elevation(result.scenario.reference)
     ax.plot(x, desired(x), color="C2", lw=1.4, ls="--", label="desired profile")
     ax.plot(edge[:, 0], edge[:, 1], color="C3", lw=1.0, zorder=3,
             label="blade edge (world path)")
