@@ -107,7 +107,7 @@ def _add_run(subparsers) -> None:
 
 def _render(args: argparse.Namespace) -> int:
     from dozer_drake.analysis.visualization import render_diagram
-    from dozer_drake.diagram import build_diagram
+    from dozer_drake.build.diagram import build_diagram
 
     try:
         scenario = load_scenario(args.scenario)

@@ -528,6 +528,13 @@ class SensorParams:
                  self.sample_period_s)
         _non_negative(self, "spool_noise")
 
+    @property
+    def reads_spool(self) -> bool:
+        """Whether the controller reads the spool state from the machine: the exact one without
+        sensor models, a spool position sensor's with measure_spool. False: it predicts the
+        spool from its own commands."""
+        return not self.enabled or self.measure_spool
+
 
 @dataclass
 class SupplyParams:

@@ -15,7 +15,8 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from dozer_drake.build.scenario_physics import desired_elevation
 from dozer_drake.control.records import SolveLog
-from dozer_drake.diagram import SOLVE_LOG, build_diagram, logged_outputs, set_initial_state
+from dozer_drake.build.diagram import (SOLVE_LOG, build_diagram, find_system, logged_outputs,
+                                       set_initial_state)
 from dozer_drake.model import kinematics
 from dozer_drake.scenario import Scenario
 from dozer_drake.systems.terrain import TerrainBodyMotion
@@ -25,7 +26,7 @@ from dozer_drake.systems.terrain import TerrainBodyMotion
 class SimulationResult:
     scenario: Scenario
     logs: dict[str, np.ndarray]
-    """Per logged signal (see diagram.logged_outputs): samples x channels; "time" holds the
+    """Per logged signal (see build.diagram.logged_outputs): samples x channels; "time" holds the
     times."""
     wall_time_s: float
     integrator_steps: int
@@ -136,18 +137,17 @@ def simulate(scenario: Scenario, meshcat: Meshcat | None = None,
         simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     set_initial_state(diagram, context, scenario)
-    visualizer = diagram.GetSubsystemByName("meshcat_visualizer") if meshcat else None
+    visualizer = find_system(diagram, "machine/meshcat_visualizer") if meshcat else None
     if visualizer is not None:
         visualizer.StartRecording(set_transforms_while_recording=realtime_rate is not None)
     nmpc = scenario.controller == "nmpc"
     report = print_progress() if progress is True else (progress or None)
 
     def solve_log() -> SolveLog:
-        controller = diagram.GetSubsystemByName("controller")
+        controller = find_system(diagram, "controller")
         latest = controller.GetOutputPort("solve_record").Eval(
             controller.GetMyContextFromRoot(context))
-        return SolveLog.from_vector_log(diagram.GetSubsystemByName(SOLVE_LOG).FindLog(context),
-                                        latest)
+        return SolveLog.from_vector_log(find_system(diagram, SOLVE_LOG).FindLog(context), latest)
 
     def snapshot(t: float, done: bool = False) -> Progress:
         solves, median = None, None
@@ -179,14 +179,14 @@ def simulate(scenario: Scenario, meshcat: Meshcat | None = None,
         visualizer.PublishRecording()
     logs = {}
     for name in logged_outputs(scenario):
-        log = diagram.GetSubsystemByName(f"log_{name}").FindLog(context)
+        log = find_system(diagram, f"log_{name}").FindLog(context)
         logs[name] = log.data().T.copy()
         logs.setdefault("time", log.sample_times().copy())
     steps = simulator.get_integrator().get_num_steps_taken()
-    source = diagram.GetSubsystemByName("body_motion")
+    source = find_system(diagram, "machine/body_motion")
     final_ground = (source.heights(source.GetMyContextFromRoot(context))
                     if isinstance(source, TerrainBodyMotion) else None)
     if not nmpc:
         return SimulationResult(scenario, logs, wall, steps, final_ground_m=final_ground)
-    options = diagram.GetSubsystemByName("controller").solver_options()
+    options = find_system(diagram, "controller/nmpc").solver_options()
     return SimulationResult(scenario, logs, wall, steps, solve_log(), options, final_ground)

@@ -216,7 +216,7 @@ LOGGER_CLASS = "VectorLogSink"
 
 def graphviz_source(diagram: Diagram, max_depth: int = 1, loggers: bool = False) -> str:
     """The diagram's Graphviz source (`GetGraphvizString`); without loggers, the VectorLogSink
-    nodes (one per logged signal, see diagram.logged_outputs) and the edges into them are left
+    nodes (one per logged signal, see build.diagram.logged_outputs) and the edges into them are left
     out, which halves the picture and leaves every system that computes something."""
     source = diagram.GetGraphvizString(max_depth=max_depth)
     if loggers:

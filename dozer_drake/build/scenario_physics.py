@@ -11,7 +11,7 @@ need it (`dozer_drake.scenario` keeps the schema and the checks that need none):
   range, the reach of every desired elevation, the holding pressures, a model_error that
   applies, a stroke that covers the working range), each error naming the field and the
   accepted range. `dozer_drake.loading` runs it on every scenario it loads, and
-  `diagram.build_diagram` on every scenario it builds.
+  `build.diagram.build_diagram` on every scenario it builds.
 
 Pure functions of the scenario: nothing here changes it.
 """

@@ -1,0 +1,261 @@
+"""The controller: what runs on the machine's computer (the gyro fusion, the spool predictor,
+the delay compensator, the previewer, the NMPC and the load observer; or the PD test law), as
+one Diagram with a port boundary (`build_controller`).
+
+Its inputs carry the names of the machine's sensor outputs (`build.machine.build_machine`), and
+it reads nothing else of the machine: what it knows of the machine beyond them (the spool
+dynamics, the pilot stage's dead time, the delays) is its own model's copy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, InputPort, OutputPort
+from pydrake.systems.primitives import (
+    Demultiplexer,
+    MatrixGain,
+    Multiplexer,
+    TrajectorySource,
+    ZeroOrderHold,
+)
+from pydrake.trajectories import PiecewisePolynomial
+
+from dozer_drake.build.lookup import find_system
+from dozer_drake.build.scenario_physics import (check_physics, controller_params,
+                                                desired_elevation, original_ground)
+from dozer_drake.model import physics
+from dozer_drake.parameters import SensorParams
+from dozer_drake.scenario import Scenario, TestLaw
+from dozer_drake.systems.delay_compensator import DelayCompensator
+from dozer_drake.systems.load_observer import LoadObserver
+from dozer_drake.systems.measurement_filter import ComplementaryFilter
+from dozer_drake.systems.nmpc import NmpcController
+from dozer_drake.systems.previewer import ReferencePreviewer
+from dozer_drake.systems.sensors import STREAMS, SampledSensor
+from dozer_drake.systems.terrain import TerrainPreviewer
+from dozer_drake.systems.test_law import JointPdValveLaw
+from dozer_drake.systems.valve import SpoolValve
+
+INITIALIZED = ("spool_echo", "joint_fusion", "body_fusion", "load_observer")
+"""The controller's systems that start from what they read (`set_controller_initial_state`),
+in the order they are initialised: each reads the one before."""
+
+
+INPUTS = ("joint", "pressures", "body_pose", "body_velocity", "spool", "body_acceleration",
+          "ground")
+"""The controller's input ports, in their order (each only when the controller reads it)."""
+
+
+class _Inputs:
+    """The controller's signals by name: each a controller input port (`INPUTS`) until an inner
+    system replaces it (the fused joint). `export` exports the inputs once every reader is
+    known, each to all its readers."""
+
+    def __init__(self, builder: DiagramBuilder):
+        self._builder = builder
+        self._inner: dict[str, OutputPort] = {}
+        self._readers: dict[str, list[InputPort]] = {}
+
+    def connect(self, name: str, *sinks: InputPort) -> None:
+        for sink in sinks:
+            if name in self._inner:
+                self._builder.Connect(self._inner[name], sink)
+            else:
+                self._readers.setdefault(name, []).append(sink)
+
+    def replace(self, name: str, port: OutputPort) -> None:
+        self._inner[name] = port
+
+    def export(self) -> None:
+        for name in INPUTS:
+            first, *others = self._readers.pop(name, [None])
+            if first is not None:
+                self._builder.ExportInput(first, name)
+            for sink in others:
+                self._builder.ConnectInput(name, sink)
+        assert not self._readers, f"inputs not in INPUTS: {sorted(self._readers)}"
+
+
+def joint_reference_trajectory(law: TestLaw) -> PiecewisePolynomial:
+    """The test law's [theta1_ref, theta1_ref_dot]: its knots, shape-preserving cubic."""
+    if len(law.times_s) == 1:
+        return PiecewisePolynomial(np.array([[law.theta1_rad[0]]]))
+    return PiecewisePolynomial.CubicShapePreserving(law.times_s, np.array([law.theta1_rad]),
+                                                    zero_end_point_derivatives=True)
+
+
+def build_controller(scenario: Scenario) -> Diagram:
+    """The controller as a Diagram named "controller": the NMPC of scenario.controller "nmpc"
+    (Fig. 4: previewer -> NMPC, fed the measured state of eq. 14) with what the scenario adds
+    to it, or the PD test law. With scenario.sensors.enabled, the joint angle and the body
+    pitch are read through their gyro fusion (`ComplementaryFilter`, sensors.fusion). The
+    scenario's physics is checked first (`build.scenario_physics.check_physics`).
+
+    Input ports (named as the machine's outputs they read; see `build.machine.build_machine`):
+      joint: [theta1 (rad), theta1_dot (rad/s)].
+      pressures: [p_a, p_b] (Pa); NMPC only.
+      body_pose: [x (m), z (m), pitch (rad)]; NMPC only.
+      body_velocity: [x_dot (m/s), z_dot (m/s), pitch_dot (rad/s)]; NMPC only.
+      spool: [x_v, x_v_dot (1/s)]; NMPC with `SensorParams.reads_spool` (else the spool is
+        predicted from the commands: "spool_predictor").
+      body_acceleration: [x_ddot, z_ddot, pitch_ddot] (m/s^2, rad/s^2); NMPC with
+        estimator.enabled (the load observer's).
+      ground: the cut ground's heights on the terrain's grid (m); nmpc.previewer.kind
+        "terrain".
+    Output ports:
+      valve_command: the valve command u in [-1, 1] (held between the NMPC's samples).
+      NMPC: solve_record (the latest `SolveRecord` as a vector); reference_now, preview,
+        horizon_end_pose (the previewer's, see ReferencePreviewer); measured_state: the
+        state [theta1, theta1_dot, p_a, p_b, x_v, x_v_dot] before any delay compensation;
+        with estimator.enabled, tau_ext_estimate: the observer's external joint torque (N m).
+      Test law: joint_reference: [theta1_ref (rad), theta1_ref_dot (rad/s)].
+    """
+    check_physics(scenario)
+    builder = DiagramBuilder()
+    inputs = _Inputs(builder)
+    nmpc = scenario.controller == "nmpc"
+    if scenario.sensors.enabled:
+        _add_fusion(builder, scenario.sensors, inputs, body=nmpc)
+    if nmpc:
+        _add_nmpc(builder, scenario, inputs)
+    else:
+        law = scenario.test_law
+        reference = builder.AddNamedSystem("joint_reference", TrajectorySource(
+            joint_reference_trajectory(law), output_derivative_order=1))
+        pd = builder.AddNamedSystem("test_law", JointPdValveLaw(law.kp_per_rad,
+                                                                law.kd_s_per_rad))
+        inputs.connect("joint", pd.GetInputPort("joint_state"))
+        builder.Connect(reference.get_output_port(), pd.GetInputPort("joint_reference"))
+        builder.ExportOutput(pd.GetOutputPort("command"), "valve_command")
+        builder.ExportOutput(reference.get_output_port(), "joint_reference")
+    inputs.export()
+    controller = builder.Build()
+    controller.set_name("controller")
+    return controller
+
+
+def _add_fusion(builder: DiagramBuilder, sensors: SensorParams, inputs: _Inputs,
+                body: bool) -> None:
+    """The joint angle and the body pitch fused with their gyros (SensorParams.fusion):
+    "joint_fusion" on [theta1, theta1_dot]; with `body` (a controller that reads the body),
+    "body_fusion" on the body's [x, z, pitch, x_dot, z_dot, pitch_dot], its pitch only. A time
+    constant of 0 leaves that signal as measured."""
+    fusion, h = sensors.fusion, sensors.sample_period_s
+    if fusion.joint_time_constant_s > 0:
+        joint = builder.AddNamedSystem("joint_fusion", ComplementaryFilter(
+            1, h, fusion.joint_time_constant_s))
+        inputs.connect("joint", joint.get_input_port())
+        inputs.replace("joint", joint.get_output_port())
+    if body and fusion.pitch_time_constant_s > 0:
+        body_state = builder.AddNamedSystem("body_measured_state", Multiplexer([3, 3]))
+        inputs.connect("body_pose", body_state.get_input_port(0))
+        inputs.connect("body_velocity", body_state.get_input_port(1))
+        body = builder.AddNamedSystem("body_fusion", ComplementaryFilter(
+            3, h, [0.0, 0.0, fusion.pitch_time_constant_s]))
+        builder.Connect(body_state.get_output_port(), body.get_input_port())
+        split = builder.AddNamedSystem("body_fused_state", Demultiplexer([3, 3]))
+        builder.Connect(body.get_output_port(), split.get_input_port())
+        inputs.replace("body_pose", split.get_output_port(0))
+        inputs.replace("body_velocity", split.get_output_port(1))
+
+
+def _spool(builder: DiagramBuilder, scenario: Scenario, model, command: OutputPort,
+           inputs: _Inputs, sink: InputPort) -> None:
+    """The spool state the NMPC reads into `sink`: the machine's (`SensorParams.reads_spool`), or
+    predicted through the model's spool dynamics (eq. 4) from the commands as the valve
+    receives them: the controller's own copy of the pilot stage's dead time (the machine's
+    "valve_dead_time": a hold of the same period and offset, so the two hold the same value).
+    For the delay compensator the prediction is aged like the sensed signals (a noise-free
+    copy of the bus delay) so that its state is one instant's."""
+    if scenario.sensors.reads_spool:
+        inputs.connect("spool", sink)
+        return
+    dead_time = scenario.delays.valve_dead_time_s
+    if dead_time > 0:
+        hold = builder.AddNamedSystem("valve_dead_time_model", ZeroOrderHold(
+            scenario.nmpc.timing.sample_time_s, 1, dead_time))
+        builder.Connect(command, hold.get_input_port())
+        command = hold.get_output_port()
+    predictor = builder.AddNamedSystem("spool_predictor", SpoolValve(model.valve))
+    builder.Connect(command, predictor.GetInputPort("command"))
+    spool = predictor.GetOutputPort("spool")
+    if scenario.delays.compensate:
+        echo = builder.AddNamedSystem("spool_echo", SampledSensor(
+            2, scenario.sensors.sample_period_s, 0.0,
+            delay_steps=scenario.measurement_delay_steps(), stream=STREAMS["spool_echo"]))
+        builder.Connect(spool, echo.get_input_port())
+        spool = echo.get_output_port()
+    builder.Connect(spool, sink)
+
+
+def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs) -> None:
+    """The paper's controller (Fig. 4): previewer -> NMPC, fed the measured state (eq. 14)."""
+    settings = scenario.nmpc
+    ts, horizon = settings.timing.sample_time_s, settings.problem.prediction_horizon
+    model = controller_params(scenario)
+    delays = scenario.delays
+    compensated = ((scenario.measurement_age_s(), delays.valve_dead_time_s)
+                   if delays.compensate else (0.0, 0.0))
+    desired = desired_elevation(scenario.reference)
+    preview = settings.previewer
+    if preview.kind == "terrain":
+        grid, _ = original_ground(scenario)
+        previewer = builder.AddNamedSystem("previewer", TerrainPreviewer(
+            model.arm, desired, ts, horizon, preview.ik_iterations, grid,
+            model.undercarriage, *compensated))
+        inputs.connect("ground", previewer.GetInputPort("ground"))
+    else:
+        previewer = builder.AddNamedSystem("previewer", ReferencePreviewer(
+            model.arm, desired, ts, horizon, preview.ik_iterations, *compensated))
+    joint_range = physics.joint_range(model.arm, model.cylinder)
+    nmpc = builder.AddNamedSystem("nmpc", NmpcController(model, settings, joint_range))
+    command = nmpc.GetOutputPort("command")
+    state = builder.AddNamedSystem("measured_state", Multiplexer([2, 2, 2]))
+    inputs.connect("body_pose", previewer.GetInputPort("body_pose"))
+    inputs.connect("body_velocity", previewer.GetInputPort("body_velocity"))
+    inputs.connect("joint", previewer.GetInputPort("joint_state"), state.get_input_port(0))
+    inputs.connect("pressures", state.get_input_port(1))
+    _spool(builder, scenario, model, command, inputs, state.get_input_port(2))
+    consumers = [nmpc]
+    if delays.compensate:
+        compensator = builder.AddNamedSystem("delay_compensator", DelayCompensator(
+            nmpc.model, ts, scenario.measurement_age_s(), delays.valve_dead_time_s))
+        builder.Connect(state.get_output_port(), compensator.GetInputPort("measured_state"))
+        builder.Connect(command, compensator.GetInputPort("command"))
+        builder.Connect(compensator.GetOutputPort("state"), nmpc.GetInputPort("state"))
+        consumers.append(compensator)
+    else:
+        builder.Connect(state.get_output_port(), nmpc.GetInputPort("state"))
+    builder.Connect(previewer.GetOutputPort("preview"), nmpc.GetInputPort("reference"))
+    if settings.model.use_body_pitch:
+        pitch = builder.AddNamedSystem("body_pitch", MatrixGain([[0.0, 0.0, 1.0]]))
+        inputs.connect("body_pose", pitch.get_input_port())
+        for consumer in consumers:
+            builder.Connect(pitch.get_output_port(), consumer.GetInputPort("body_pitch"))
+    if scenario.estimator.enabled:
+        observer = builder.AddNamedSystem("load_observer", LoadObserver(
+            model, scenario.estimator.bandwidth_rad_s,
+            model_uses_body_pitch=settings.model.use_body_pitch))
+        for name in ("joint_state", "pressures", "body_pose", "body_velocity",
+                     "body_acceleration"):
+            inputs.connect("joint" if name == "joint_state" else name,
+                           observer.GetInputPort(name))
+        for consumer in consumers:
+            builder.Connect(observer.GetOutputPort("tau_unmodelled"),
+                            consumer.GetInputPort("tau_ext"))
+        builder.ExportOutput(observer.GetOutputPort("tau_ext"), "tau_ext_estimate")
+    builder.ExportOutput(command, "valve_command")
+    builder.ExportOutput(nmpc.GetOutputPort("solve_record"), "solve_record")
+    for name in ("reference_now", "preview", "horizon_end_pose"):
+        builder.ExportOutput(previewer.GetOutputPort(name), name)
+    builder.ExportOutput(state.get_output_port(), "measured_state")
+
+
+def set_controller_initial_state(controller: Diagram, context: Context) -> None:
+    """Starts the controller's filters from what they read (`INITIALIZED`, in that order), in the
+    controller's context (its own root context when built alone, or its subcontext of a larger
+    diagram's, once the machine's sensors are initialised)."""
+    for name in INITIALIZED:
+        if controller.HasSubsystemNamed(name):
+            system = find_system(controller, name)
+            system.initialize(controller.GetMutableSubsystemContext(system, context))
