@@ -1,6 +1,8 @@
-"""The package's import graph, read from the source with `ast` (nothing is imported): no import
-cycles, data modules that import no system and nothing of model/, control/, systems/ or build/,
-and a model that imports no control, system, analysis, factory, simulation or command.
+"""The package's import graph, read from the source with `ast` (nothing is imported for it): no
+import cycles, data modules that import no system and nothing of model/, control/, systems/ or
+build/, and a model that imports no control, system, analysis, factory, simulation or command.
+Then the cut a deployment makes: the machine's and the controller's factories build nothing of
+each other, and each half builds and simulates alone with its inputs fixed.
 
 Every import counts: at module level and inside functions, absolute or relative, `import a.b`
 and `from a import b` (b a module or a name in a). Imports under `if TYPE_CHECKING:` do not:
@@ -12,6 +14,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 PACKAGE = "dozer_drake"
@@ -35,7 +38,7 @@ layer knows no model function (the parameters <-> physics cycle of < 0.2), no so
 system."""
 
 MODEL_MAY_NOT_IMPORT = ("dozer_drake.control", "dozer_drake.systems", "dozer_drake.build",
-                        "dozer_drake.loading", "dozer_drake.analysis", "dozer_drake.diagram",
+                        "dozer_drake.loading", "dozer_drake.analysis",
                         "dozer_drake.simulation", "dozer_drake.cli", "dozer_drake.compare",
                         "dozer_drake.bench", "dozer_drake.sweep")
 """Modules (and packages, with everything in them) that no model/ module imports."""
@@ -243,9 +246,9 @@ GRAPH = import_graph()
 def test_the_graph_sees_the_package():
     """The parser finds the modules and the imports it must (a guard against a parser that
     finds nothing and so passes everything)."""
-    assert {"dozer_drake.diagram", "dozer_drake.scenario", "dozer_drake.systems.plant",
+    assert {"dozer_drake.build.diagram", "dozer_drake.scenario", "dozer_drake.systems.plant",
             "dozer_drake.model.physics"} <= set(MODULES)
-    assert "dozer_drake.systems.plant" in GRAPH["dozer_drake.diagram"]
+    assert "dozer_drake.systems.plant" in GRAPH["dozer_drake.build.machine"]
     assert "dozer_drake.model.physics" in GRAPH["dozer_drake.systems.hydraulics"]
     # A function-level import (cli imports compare inside a function).
     assert "dozer_drake.compare" in GRAPH["dozer_drake.cli"]
@@ -333,3 +336,195 @@ def test_the_layer_checks_see_the_imports_they_forbid():
 def test_model_imports_no_control_system_analysis_factory_or_command(module):
     forbidden = _forbidden(module, MODEL_MAY_NOT_IMPORT)
     assert not forbidden, "\n".join(forbidden)
+
+
+# --- The cut between the machine and the controller ----------------------------------------
+
+MACHINE_FACTORY, CONTROLLER_FACTORY = "dozer_drake.build.machine", "dozer_drake.build.controller"
+MACHINE_ONLY = (MACHINE_FACTORY, "dozer_drake.systems.plant", "dozer_drake.systems.hydraulics",
+                "dozer_drake.systems.soil", "dozer_drake.systems.body_motion")
+"""Modules of the machine's systems, which the controller's factory does not import."""
+CONTROLLER_ONLY = (CONTROLLER_FACTORY, "dozer_drake.control", "dozer_drake.systems.nmpc",
+                   "dozer_drake.systems.previewer", "dozer_drake.systems.delay_compensator",
+                   "dozer_drake.systems.load_observer", "dozer_drake.systems.measurement_filter",
+                   "dozer_drake.systems.test_law")
+"""Modules of the controller's systems, which the machine's factory does not import."""
+
+
+def _imported_directly(module: str, packages) -> list[str]:
+    return sorted(m for m in GRAPH[module]
+                  if any(m == p or m.startswith(p + ".") for p in packages))
+
+
+def test_the_machine_and_the_controller_factories_build_nothing_of_each_other():
+    """What the controller knows of the machine comes through its ports or its own model
+    (`build.controller` builds its spool predictor from systems.valve, as the machine builds
+    its valve); direct imports, since systems.terrain holds a system of each half."""
+    assert not _imported_directly(MACHINE_FACTORY, CONTROLLER_ONLY)
+    assert not _imported_directly(CONTROLLER_FACTORY, MACHINE_ONLY)
+    # The lists are seen: each factory imports modules of its own list.
+    assert _imported_directly(MACHINE_FACTORY, MACHINE_ONLY[1:])
+    assert _imported_directly(CONTROLLER_FACTORY, CONTROLLER_ONLY[1:])
+
+
+SENSED = {"sensors.enabled": True, "delays.measurement_s": 0.01,
+          "delays.valve_dead_time_s": 0.02}
+MACHINE_CASES = {"nmpc": ("stationary", {}), "nmpc_sensed": ("stationary", SENSED),
+                 "terrain": ("trench_terrain", {}), "test_law": ("plant_stationary", {})}
+"""Scenarios whose body stands (or drives at constant speed on level ground: the terrain's),
+so that nothing loads the held blade but gravity (trench's knot spline accelerates the body
+slightly from the start)."""
+HOLD_S = 1.0
+EDGE_LEVER_M = 3.41
+"""Distance of the blade edge from joint 1 (3.35 m along the arm, 0.62 m below it)."""
+
+
+def _machine_alone(scenario, command: float):
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+    from dozer_drake.build.machine import build_machine, set_machine_initial_state
+
+    machine = build_machine(scenario)
+    simulator = Simulator(machine)
+    ApplySimulatorConfig(scenario.simulator, simulator)
+    context = simulator.get_mutable_context()
+    machine.GetInputPort("valve_command").FixValue(context, [command])
+    set_machine_initial_state(machine, context, scenario)
+    simulator.Initialize()
+
+    def output(name):
+        return machine.GetOutputPort(name).Eval(context).copy()
+
+    return machine, simulator, output
+
+
+@pytest.mark.parametrize("case", MACHINE_CASES)
+def test_the_machine_alone_holds_the_blade_with_the_valve_centred(case):
+    """A centred valve closes every path (the deadband; the model has no leakage), so the
+    chambers are sealed and the blade held while the body stands or drives at constant speed
+    on level ground: nothing moves but by the integrator's error."""
+    from dozer_drake.build.scenario_physics import initial_conditions
+    from dozer_drake.loading import load_scenario
+
+    name, overrides = MACHINE_CASES[case]
+    scenario = load_scenario(name, overrides=dict(overrides, duration_s=HOLD_S))
+    machine, simulator, output = _machine_alone(scenario, 0.0)
+    assert [machine.get_input_port(i).get_name()
+            for i in range(machine.num_input_ports())] == ["valve_command"]
+    theta0 = initial_conditions(scenario).theta1_rad
+    pressures0, edge0 = output("true_pressures"), output("true_edge_position")
+    simulator.AdvanceTo(HOLD_S)
+    theta, theta_dot = output("true_joint_state")
+    # The static-equilibrium bounds of test_diagram.test_static_equilibrium_holds: 1e-6 rad,
+    # 1 kPa; the edge moves with the body (speed_m_s along x) and by the joint's drift times
+    # its lever.
+    assert abs(theta - theta0) < 1e-6 and abs(theta_dot) < 1e-6
+    np.testing.assert_allclose(output("true_pressures"), pressures0, rtol=0, atol=1e3)
+    np.testing.assert_allclose(output("true_edge_position"),
+                               edge0 + [scenario.body_motion.speed_m_s * HOLD_S, 0.0],
+                               rtol=0, atol=EDGE_LEVER_M * 1e-6)
+    sensed, true = output("joint"), output("true_joint_state")
+    if not scenario.sensors.enabled:
+        assert np.array_equal(sensed, true)  # the exact signals
+        return
+    # Through the joint sensor: its noise, bias and quantisation, not the exact angle.
+    joint = scenario.sensors.joint
+    bound = (abs(joint.angle_bias_rad) + 6 * joint.angle_noise_rad  # 6 sigma: 1e-9 to fail
+             + joint.angle_resolution_rad / 2 + 1e-6)
+    assert sensed[0] != true[0] and abs(sensed[0] - true[0]) < bound
+
+
+def test_the_machine_alone_opens_its_valve_the_dead_time_after_a_command():
+    """The pilot stage is the machine's: a command fixed at its input reaches the spool
+    delays.valve_dead_time_s later, and then lowers the blade (a positive command extends the
+    cylinders) far beyond the centred valve's drift of 1e-6 rad."""
+    from dozer_drake.loading import load_scenario
+
+    scenario = load_scenario("trench", overrides={"delays.valve_dead_time_s": 0.025,
+                                                  "duration_s": 0.5})
+    dead_time = scenario.delays.valve_dead_time_s
+    _, simulator, output = _machine_alone(scenario, 0.5)
+    theta0 = output("true_joint_state")[0]
+    simulator.AdvanceTo(dead_time - 1e-4)
+    assert np.array_equal(output("true_spool"), [0.0, 0.0])
+    simulator.AdvanceTo(dead_time + 0.02)
+    assert output("true_spool")[0] > 0.0
+    simulator.AdvanceTo(0.5)
+    assert output("true_joint_state")[0] < theta0 - 1e-3
+
+
+CONTROLLER_CASES = {
+    "nmpc": ("trench", {}, {"joint", "pressures", "body_pose", "body_velocity", "spool"}),
+    # The spool predicted (no spool input), the load observer's body acceleration.
+    "nmpc_sensed": ("trench", dict(SENSED, **{"delays.compensate": True,
+                                              "estimator.enabled": True}),
+                    {"joint", "pressures", "body_pose", "body_velocity", "body_acceleration"}),
+    "nmpc_terrain": ("trench_terrain", {"nmpc.previewer.kind": "terrain"},
+                     {"joint", "pressures", "body_pose", "body_velocity", "spool", "ground"}),
+    "test_law": ("plant_stationary", {}, {"joint"}),
+    "test_law_sensed": ("plant_stationary", {"sensors.enabled": True}, {"joint"}),
+}
+
+
+def _controller_alone(scenario, inputs: dict):
+    from pydrake.systems.analysis import Simulator
+
+    from dozer_drake.build.controller import build_controller, set_controller_initial_state
+
+    controller = build_controller(scenario)
+    assert {controller.get_input_port(i).get_name()
+            for i in range(controller.num_input_ports())} == set(inputs)
+    simulator = Simulator(controller)
+    context = simulator.get_mutable_context()
+    for name, value in inputs.items():
+        controller.GetInputPort(name).FixValue(context, value)
+    set_controller_initial_state(controller, context)
+    simulator.Initialize()
+    return simulator, lambda name: controller.GetOutputPort(name).Eval(context).copy()
+
+
+def _machine_reading(scenario, names) -> dict:
+    """What the machine's outputs of these names read at the scenario's initial state."""
+    _, _, output = _machine_alone(scenario, 0.0)
+    return {name: output(name) for name in names}
+
+
+@pytest.mark.parametrize("case", [c for c in CONTROLLER_CASES if c.startswith("nmpc")])
+def test_the_nmpc_controller_alone_commands_at_each_sample_with_its_solve_record(case):
+    from dozer_drake.control.records import SolveRecord
+    from dozer_drake.loading import load_scenario
+
+    name, overrides, input_names = CONTROLLER_CASES[case]
+    scenario = load_scenario(name, overrides=overrides)
+    inputs = _machine_reading(scenario, input_names)
+    simulator, output = _controller_alone(scenario, inputs)
+    ts, eps = scenario.nmpc.timing.sample_time_s, 1e-4  # eps: inside a sample, past rounding
+    for k in range(3):
+        simulator.AdvanceTo(k * ts + eps)
+        record, command = SolveRecord.from_vector(output("solve_record")), output(
+            "valve_command")[0]
+        assert record.time_s == pytest.approx(k * ts, abs=1e-12)  # the solve of t_k
+        assert record.command == command and -1.0 <= command <= 1.0
+        simulator.AdvanceTo((k + 1) * ts - eps)
+        assert output("valve_command")[0] == command  # held until the next sample
+    if not scenario.sensors.enabled:  # eq. 14's state, as the inputs hold it
+        np.testing.assert_array_equal(output("measured_state"), np.concatenate(
+            [inputs["joint"], inputs["pressures"], inputs["spool"]]))
+
+
+@pytest.mark.parametrize("case", [c for c in CONTROLLER_CASES if c.startswith("test_law")])
+def test_the_test_law_controller_alone_commands_its_pd_law(case):
+    """u = -clip(kp (theta_ref - theta)) for a joint held at 0.02 rad at rest, at the knots of
+    the joint reference (plant_stationary: kd = 0): 0 rad at t = 0, 0.06 rad at 1.5 s."""
+    from dozer_drake.loading import load_scenario
+
+    name, overrides, input_names = CONTROLLER_CASES[case]
+    scenario = load_scenario(name, overrides=overrides)
+    law, theta = scenario.test_law, 0.02
+    assert law.kd_s_per_rad == 0.0 and law.times_s[:2] == [0.0, 1.5]
+    simulator, output = _controller_alone(scenario, {"joint": [theta, 0.0]})
+    for t, reference in zip(law.times_s[:2], law.theta1_rad[:2], strict=True):
+        simulator.AdvanceTo(t)
+        assert output("joint_reference")[0] == pytest.approx(reference, abs=1e-12)
+        expected = -np.clip(law.kp_per_rad * (reference - theta), -1.0, 1.0)
+        assert output("valve_command")[0] == pytest.approx(expected, abs=1e-9)

@@ -138,7 +138,7 @@ def test_graphviz_source_without_loggers_keeps_every_other_system_and_connection
     from pydrake.systems.primitives import VectorLogSink
 
     from dozer_drake.analysis.visualization import graphviz_source
-    from dozer_drake.diagram import build_diagram
+    from dozer_drake.build.diagram import build_diagram
 
     diagram = build_diagram(load_scenario("trench"))
     source = graphviz_source(diagram)

@@ -12,7 +12,8 @@ import pytest
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from dozer_drake.control.records import FIELD_NAMES, SolveLog
-from dozer_drake.diagram import SOLVE_LOG, build_diagram, logged_outputs, set_initial_state
+from dozer_drake.build.diagram import (SOLVE_LOG, build_diagram, find_system, logged_outputs,
+                                       set_initial_state)
 from dozer_drake.loading import load_scenario
 
 DURATION_S = 0.6
@@ -44,9 +45,9 @@ def _simulator(diagram, scenario):
 
 
 def _logs(diagram, scenario, context):
-    logs = {name: diagram.GetSubsystemByName(f"log_{name}").FindLog(context).data().copy()
+    logs = {name: find_system(diagram, f"log_{name}").FindLog(context).data().copy()
             for name in logged_outputs(scenario)}
-    records = SolveLog.from_vector_log(diagram.GetSubsystemByName(SOLVE_LOG).FindLog(context))
+    records = SolveLog.from_vector_log(find_system(diagram, SOLVE_LOG).FindLog(context))
     untimed = [i for i, name in enumerate(FIELD_NAMES) if name not in TIMED]
     logs["solve_records"] = records._data[:, untimed]
     return logs

@@ -1,4 +1,5 @@
-"""The full system diagram (dozer_drake.diagram), its simulation and the scenario YAML."""
+"""The full system diagram (dozer_drake.build.diagram: the machine and the controller wired port
+by port), its simulation and the scenario YAML."""
 
 import math
 
@@ -6,16 +7,18 @@ import numpy as np
 import pytest
 
 from dozer_drake.build.scenario_physics import check_physics
-from dozer_drake.diagram import LOGGED_OUTPUTS, build_diagram, edge_load_trajectory
+from dozer_drake.build.diagram import LOGGED_OUTPUTS, build_diagram, find_system
+from dozer_drake.build.machine import edge_load_trajectory
 from dozer_drake.loading import load_scenario
 from dozer_drake.model import physics
 from dozer_drake.parameters import MachineParams
 from dozer_drake.scenario import BodyMotion, EdgeLoad, Scenario, TestLaw, dump_scenario
 from dozer_drake.simulation import simulate
 
-SUBSYSTEMS = ("body_motion", "body_driver", "valve", "hydraulics", "plant", "scene_graph",
-              "edge_sensor", "edge_load", "edge_force_to_generalized", "controller",
-              "joint_reference", "joint_state", "body_pose")
+MACHINE_SUBSYSTEMS = ("body_motion", "body_driver", "valve", "hydraulics", "plant", "scene_graph",
+                      "edge_sensor", "edge_load", "edge_force_to_generalized", "joint_state",
+                      "body_pose")
+TEST_LAW_SUBSYSTEMS = ("test_law", "joint_reference")
 
 
 def _holding_scenario(theta0, body_motion=None, **kwargs):
@@ -82,13 +85,16 @@ def test_edge_load_trajectory_values():
         np.testing.assert_allclose(trajectory.value(t).ravel(), [0.0, f], atol=1e-6)
 
 
-def test_graphviz_names_every_subsystem():
+def test_graphviz_shows_the_two_halves_and_their_subsystems_one_level_down():
     diagram = build_diagram(_holding_scenario(0.0))
-    dot = diagram.GetGraphvizString(max_depth=1)
-    for name in SUBSYSTEMS:
-        assert name in dot, name
+    top = diagram.GetGraphvizString(max_depth=1)
+    assert "name=machine\n" in top and "name=controller\n" in top
     for log_name in LOGGED_OUTPUTS:
-        assert f"log_{log_name}" in dot
+        assert f"name=log_{log_name}\n" in top
+    inside = diagram.GetGraphvizString(max_depth=2)
+    for name in MACHINE_SUBSYSTEMS + TEST_LAW_SUBSYSTEMS:
+        assert f"name={name}\n" not in top, name  # at depth 1 the halves are closed boxes
+        assert f"name={name}\n" in inside, name
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # pydot's use of old pyparsing names
@@ -99,7 +105,7 @@ def test_graphviz_renders_to_svg():
     if shutil.which("dot") is None:
         pytest.skip("graphviz 'dot' is not installed")
     diagram = build_diagram(_holding_scenario(0.0))
-    graphs = pydot.graph_from_dot_data(diagram.GetGraphvizString(max_depth=1))
+    graphs = pydot.graph_from_dot_data(diagram.GetGraphvizString(max_depth=2))
     svg = graphs[0].create_svg().decode()
     assert "<svg" in svg and "hydraulics" in svg and "body_driver" in svg
 
@@ -109,7 +115,7 @@ def test_loggers_exist_with_expected_sizes():
     sizes = {"joint_state": 2, "pressures": 2, "spool": 2, "command": 1, "body_pose": 3,
              "edge_position": 2, "piston": 2, "joint_reference": 2}
     for name, size in sizes.items():
-        logger = diagram.GetSubsystemByName(f"log_{name}")
+        logger = find_system(diagram, f"log_{name}")
         assert logger.get_input_port().size() == size
 
 
@@ -135,6 +141,67 @@ def test_simulation_logs_are_consistent():
     np.testing.assert_allclose(logs["joint_reference"][:, 0], 0.1, atol=0)
 
 
+BOUNDARY_CASES = {
+    "nmpc": ("trench", {}),
+    "nmpc_sensed_terrain": ("trench_terrain", {
+        "sensors.enabled": True, "delays.measurement_s": 0.01, "delays.valve_dead_time_s": 0.02,
+        "delays.compensate": True, "estimator.enabled": True, "nmpc.previewer.kind": "terrain"}),
+    "test_law_sensed": ("plant_stationary", {"sensors.enabled": True}),
+}
+
+
+@pytest.mark.parametrize("case", BOUNDARY_CASES)
+def test_the_root_connects_exactly_the_boundary(case):
+    """Between the two halves: each controller input from the machine output of its name (a
+    sensor-side one, never a truth signal), the valve command back; everything else at the
+    root is a logger reading an exported port, and the root exports nothing."""
+    from pydrake.systems.primitives import VectorLogSink
+
+    name, overrides = BOUNDARY_CASES[case]
+    diagram = build_diagram(load_scenario(name, overrides=overrides))
+    machine, controller = find_system(diagram, "machine"), find_system(diagram, "controller")
+    halves = {"machine", "controller"}
+    crossing, logged = set(), 0
+    for (sink, i), (source, j) in diagram.connection_map().items():
+        if isinstance(sink, VectorLogSink):
+            assert source.get_name() in halves
+            logged += 1
+            continue
+        crossing.add((source.get_name(), source.get_output_port(j).get_name(),
+                      sink.get_name(), sink.get_input_port(i).get_name()))
+    inputs = [controller.get_input_port(i).get_name()
+              for i in range(controller.num_input_ports())]
+    assert crossing == {("machine", n, "controller", n) for n in inputs} | {
+        ("controller", "valve_command", "machine", "valve_command")}
+    assert not [n for n in inputs if n.startswith("true_")]
+    assert machine.num_input_ports() == 1  # valve_command, fed above
+    others = [s for s in diagram.GetSystems() if s.get_name() not in halves]
+    assert all(isinstance(s, VectorLogSink) for s in others) and len(others) == logged
+    assert diagram.num_input_ports() == 0 and diagram.num_output_ports() == 0
+
+
+def test_find_system_follows_a_path_and_names_what_is_there_when_it_finds_nothing():
+    from dozer_drake.systems.hydraulics import CylinderHydraulics
+    from dozer_drake.systems.test_law import JointPdValveLaw
+
+    diagram = build_diagram(_holding_scenario(0.0))
+    assert isinstance(find_system(diagram, "machine/hydraulics"), CylinderHydraulics)
+    assert isinstance(find_system(diagram, "controller/test_law"), JointPdValveLaw)
+    assert find_system(diagram, "machine") is not find_system(diagram, "controller")
+    assert find_system(diagram, "log_edge_position").get_name() == "log_edge_position"
+    # A wrong name: the path, where the lookup stopped, and what is there.
+    with pytest.raises(LookupError, match=r"no system 'machine/hydraulix': 'machine' has no "
+                                          r"subsystem 'hydraulix'; its subsystems: .*"
+                                          r"\bhydraulics\b"):
+        find_system(diagram, "machine/hydraulix")
+    with pytest.raises(LookupError, match=r"the diagram 'dozer_hold' has no subsystem "
+                                          r"'hydraulics'; its subsystems: controller, log_"):
+        find_system(diagram, "hydraulics")  # it is the machine's, not the root's
+    with pytest.raises(LookupError, match=r"'machine/hydraulics' is a CylinderHydraulics, not "
+                                          r"a diagram, so it has no subsystem 'pressures'"):
+        find_system(diagram, "machine/hydraulics/pressures")
+
+
 def test_plant_arm_override_acts_on_the_multibody_plant():
     """plant.arm's mass, centre of mass and inertia are built into the MultibodyPlant: its
     mass matrix and gravity force at joint 1 are eq. (1)'s with the overridden values, and
@@ -145,7 +212,7 @@ def test_plant_arm_override_acts_on_the_multibody_plant():
     arm = ArmParams(mass_kg=3500.0, com_distance_m=2.9, inertia_about_joint_kg_m2=31500.0)
     scenario = Scenario(controller="nmpc", plant=MachineParams(arm=arm))
     diagram = build_diagram(scenario)
-    plant = diagram.GetSubsystemByName("plant")
+    plant = find_system(diagram, "machine/plant")
     context = plant.CreateDefaultContext()
     _, arm_v = velocity_indices(plant)
     theta = 0.1
@@ -153,7 +220,7 @@ def test_plant_arm_override_acts_on_the_multibody_plant():
     assert plant.CalcMassMatrix(context)[arm_v, arm_v] == pytest.approx(31500.0, rel=1e-12)
     assert plant.CalcGravityGeneralizedForces(context)[arm_v] == pytest.approx(
         -3500.0 * 9.81 * 2.9 * np.cos(theta), rel=1e-3)
-    assert diagram.GetSubsystemByName("controller").model.params.arm == arm
+    assert find_system(diagram, "controller/nmpc").model.params.arm == arm
 
 
 # --- Scenario YAML -------------------------------------------------------------------------

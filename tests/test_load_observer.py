@@ -16,7 +16,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from dozer_drake.model import physics
-from dozer_drake.diagram import body_motion_source
+from dozer_drake.build.machine import body_motion_source
 from dozer_drake.systems.load_observer import LoadObserver
 from dozer_drake.parameters import MachineParams
 from dozer_drake.systems.plant import named_state, velocity_indices

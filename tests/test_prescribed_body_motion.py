@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dozer_drake.diagram import body_motion_source
+from dozer_drake.build.machine import body_motion_source
 from dozer_drake.systems.plant import PrescribedBodyMotion, named_state, velocity_indices
 from dozer_drake.scenario import BodyMotion, Scenario
 from dozer_drake.simulation import simulate

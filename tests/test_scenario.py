@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dozer_drake.build.scenario_physics import controller_params, initial_conditions
-from dozer_drake.diagram import build_diagram
+from dozer_drake.build.diagram import build_diagram, find_system
 from dozer_drake.loading import load_scenario, shipped_names
 from dozer_drake.model.kinematics import edge_in_world
 from dozer_drake.parameters import ArmParams, MachineParams
@@ -180,7 +180,7 @@ def test_model_override_leaves_the_plant_at_default():
     # The diagram gives the NMPC the model's copy and the plant its own (the plant must match
     # the model file, so only the plant copy is checked against it).
     diagram = build_diagram(scenario)
-    controller = diagram.GetSubsystemByName("controller")
+    controller = find_system(diagram, "controller/nmpc")
     assert controller.model.params.arm.mass_kg == 3500.0
 
 

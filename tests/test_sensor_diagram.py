@@ -1,11 +1,13 @@
-"""Sensors, delays and the spool predictor in the diagram: wiring, the dead time's timing, bit-for-
-bit reproducibility, and the unchanged diagram when everything is off."""
+"""Sensors, delays and the spool predictor in the diagram: wiring (across the machine's and the
+controller's ports), the dead time's timing, bit-for-bit reproducibility, and the unchanged
+diagram when everything is off."""
 
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram
 
-from dozer_drake.diagram import build_diagram, set_initial_state
+from dozer_drake.build.diagram import build_diagram, find_system, set_initial_state
 from dozer_drake.loading import with_overrides
 from dozer_drake.scenario import Scenario
 from dozer_drake.simulation import simulate
@@ -13,17 +15,44 @@ from dozer_drake.simulation import simulate
 SENSED = {"controller": "nmpc", "sensors.enabled": True, "duration_s": 0.3}
 
 
+def _leaf_names(diagram) -> set[str]:
+    """The names of every leaf system, in the diagram's subdiagrams too."""
+    names = set()
+    for system in diagram.GetSystems():
+        names |= _leaf_names(system) if isinstance(system, Diagram) else {system.get_name()}
+    return names
+
+
 def _names(scenario) -> set[str]:
-    return {s.get_name() for s in build_diagram(scenario).GetSystems()}
+    return _leaf_names(build_diagram(scenario))
 
 
-def _upstream(diagram, system_name: str, port: str) -> str:
-    """The name of the system whose output feeds `system_name`'s input `port`."""
-    target = diagram.GetSubsystemByName(system_name).GetInputPort(port)
-    for sink, source in diagram.connection_map().items():
-        if sink[0].get_name() == system_name and sink[1] == target.get_index():
-            return source[0].get_name()
-    raise AssertionError(f"{system_name}.{port} is not connected")
+def _upstream(diagram, path: str, port: str) -> str:
+    """The path of the leaf system whose output feeds input `port` of the system at `path`,
+    followed across the subdiagrams' exported inputs and outputs."""
+    names = path.split("/")
+    chain = [diagram]
+    for level in range(len(names)):
+        chain.append(find_system(diagram, "/".join(names[:level + 1])))
+    system, index, level = chain[-1], chain[-1].GetInputPort(port).get_index(), len(names) - 1
+
+    def fed(parent):
+        return next(((source, j) for (sink, i), (source, j) in parent.connection_map().items()
+                     if sink.get_name() == system.get_name() and i == index), None)
+
+    while (source := fed(chain[level])) is None:  # an input the parent exports: go up
+        parent = chain[level]
+        exported = [k for k in range(parent.num_input_ports())
+                    if any(s.get_name() == system.get_name() and i == index
+                           for s, i in parent.GetInputPortLocators(type(index)(k)))]
+        assert exported, f"{path}.{port} is not connected"
+        system, index, level = parent, parent.get_input_port(exported[0]).get_index(), level - 1
+    source_system, j = source
+    found = names[:level] + [source_system.get_name()]
+    while isinstance(source_system, Diagram):  # an output the source exports: go down
+        source_system, j = source_system.get_output_port_locator(j)
+        found.append(source_system.get_name())
+    return "/".join(found)
 
 
 def test_everything_off_builds_todays_diagram():
@@ -39,33 +68,42 @@ def test_everything_off_builds_todays_diagram():
 def test_sensors_sit_between_the_plant_and_every_reader():
     scenario = with_overrides(Scenario(), dict(SENSED, **{"estimator.enabled": True}))
     diagram = build_diagram(scenario)
-    # The joint and the body's pose and velocity through their gyro fusion.
-    assert _upstream(diagram, "previewer", "joint_state") == "joint_fusion"
-    assert _upstream(diagram, "joint_fusion", "measured_state") == "joint_sensor"
-    assert _upstream(diagram, "previewer", "body_pose") == "body_fused_state"
-    assert _upstream(diagram, "previewer", "body_velocity") == "body_fused_state"
-    assert _upstream(diagram, "body_fused_state", "u0") == "body_fusion"
-    assert _upstream(diagram, "body_fusion", "measured_state") == "body_measured_state"
-    assert _upstream(diagram, "body_measured_state", "u0") == "body_pose_sensor"
-    assert _upstream(diagram, "body_measured_state", "u1") == "body_velocity_sensor"
-    assert _upstream(diagram, "load_observer", "pressures") == "pressures_sensor"
-    assert _upstream(diagram, "load_observer", "joint_state") == "joint_fusion"
-    assert _upstream(diagram, "load_observer", "body_pose") == "body_fused_state"
-    assert _upstream(diagram, "measured_state", "u0") == "joint_fusion"
-    assert _upstream(diagram, "measured_state", "u1") == "pressures_sensor"
+    # The joint and the body's pose and velocity through their gyro fusion, which is the
+    # controller's; the sensors are the machine's.
+    assert _upstream(diagram, "controller/previewer", "joint_state") == "controller/joint_fusion"
+    assert _upstream(diagram, "controller/joint_fusion", "measured_state") == "machine/joint_sensor"
+    assert _upstream(diagram, "controller/previewer", "body_pose") == "controller/body_fused_state"
+    assert _upstream(diagram, "controller/previewer", "body_velocity") == (
+        "controller/body_fused_state")
+    assert _upstream(diagram, "controller/body_fused_state", "u0") == "controller/body_fusion"
+    assert _upstream(diagram, "controller/body_fusion", "measured_state") == (
+        "controller/body_measured_state")
+    assert _upstream(diagram, "controller/body_measured_state", "u0") == "machine/body_pose_sensor"
+    assert _upstream(diagram, "controller/body_measured_state", "u1") == (
+        "machine/body_velocity_sensor")
+    assert _upstream(diagram, "controller/load_observer", "pressures") == "machine/pressures_sensor"
+    assert _upstream(diagram, "controller/load_observer", "joint_state") == (
+        "controller/joint_fusion")
+    assert _upstream(diagram, "controller/load_observer", "body_pose") == (
+        "controller/body_fused_state")
+    # No accelerometer model: the observer reads the body's exact accelerations.
+    assert _upstream(diagram, "controller/load_observer", "body_acceleration") == (
+        "machine/body_motion")
+    assert _upstream(diagram, "controller/measured_state", "u0") == "controller/joint_fusion"
+    assert _upstream(diagram, "controller/measured_state", "u1") == "machine/pressures_sensor"
     # The spool is predicted from the commands, not read from the plant's valve.
-    assert _upstream(diagram, "measured_state", "u2") == "spool_predictor"
-    assert _upstream(diagram, "spool_predictor", "command") == "controller"
+    assert _upstream(diagram, "controller/measured_state", "u2") == "controller/spool_predictor"
+    assert _upstream(diagram, "controller/spool_predictor", "command") == "controller/nmpc"
     # The metrics keep measuring the true edge.
-    assert _upstream(diagram, "edge_sensor", "plant_state") == "plant"
+    assert _upstream(diagram, "machine/edge_sensor", "plant_state") == "machine/plant"
 
 
 def test_measure_spool_reads_the_valve_through_a_sensor():
     scenario = with_overrides(Scenario(), dict(SENSED, **{"sensors.measure_spool": True}))
     diagram = build_diagram(scenario)
-    assert _upstream(diagram, "measured_state", "u2") == "spool_sensor"
-    assert _upstream(diagram, "spool_sensor", "true") == "valve"
-    assert not diagram.HasSubsystemNamed("spool_predictor")
+    assert _upstream(diagram, "controller/measured_state", "u2") == "machine/spool_sensor"
+    assert _upstream(diagram, "machine/spool_sensor", "true") == "machine/valve"
+    assert "spool_predictor" not in _leaf_names(diagram)
 
 
 def test_compensated_delays_are_wired_through_the_compensator_and_the_dead_time():
@@ -73,15 +111,20 @@ def test_compensated_delays_are_wired_through_the_compensator_and_the_dead_time(
         "delays.measurement_s": 0.01, "delays.valve_dead_time_s": 0.02,
         "delays.compensate": True}))
     diagram = build_diagram(scenario)
-    assert _upstream(diagram, "controller", "state") == "delay_compensator"
-    assert _upstream(diagram, "valve", "command") == "valve_dead_time"
-    assert _upstream(diagram, "spool_predictor", "command") == "valve_dead_time"
-    assert _upstream(diagram, "measured_state", "u2") == "spool_echo"
+    assert _upstream(diagram, "controller/nmpc", "state") == "controller/delay_compensator"
+    # The pilot stage's dead time is the machine's, fed the controller's command across the
+    # boundary; the spool predictor reads the controller's own model of it, fed the same.
+    assert _upstream(diagram, "machine/valve", "command") == "machine/valve_dead_time"
+    assert _upstream(diagram, "machine/valve_dead_time", "u") == "controller/nmpc"
+    assert _upstream(diagram, "controller/spool_predictor", "command") == (
+        "controller/valve_dead_time_model")
+    assert _upstream(diagram, "controller/valve_dead_time_model", "u") == "controller/nmpc"
+    assert _upstream(diagram, "controller/measured_state", "u2") == "controller/spool_echo"
     assert scenario.measurement_age_s() == pytest.approx(0.02)
 
 
 def test_valve_sees_the_controllers_command_exactly_the_dead_time_later():
-    """In the built diagram (the `valve_dead_time` hold of diagram._add_command_path): the
+    """In the built diagram (the machine's `valve_dead_time` hold, build.machine._pilot_stage): the
     command the valve receives switches from the controller's command of t_{k-1} to that of
     t_k at t_k + d, not before, not later. Read just before and just after each switch. The
     dead time 25 ms does not divide Ts (40 ms), so a hold with another period also fails."""
@@ -93,8 +136,8 @@ def test_valve_sees_the_controllers_command_exactly_the_dead_time_later():
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     set_initial_state(diagram, context, scenario)
-    controller, valve = diagram.GetSubsystemByName("controller"), diagram.GetSubsystemByName(
-        "valve")
+    controller, valve = (find_system(diagram, path) for path in ("controller/nmpc",
+                                                                  "machine/valve"))
 
     def sent() -> float:
         return controller.GetOutputPort("command").Eval(
@@ -136,7 +179,6 @@ def test_zero_time_constants_read_the_sensors_directly():
         "sensors.fusion.joint_time_constant_s": 0.0,
         "sensors.fusion.pitch_time_constant_s": 0.0}))
     diagram = build_diagram(scenario)
-    assert _upstream(diagram, "previewer", "joint_state") == "joint_sensor"
-    assert _upstream(diagram, "previewer", "body_pose") == "body_pose_sensor"
-    assert not diagram.HasSubsystemNamed("joint_fusion")
-    assert not diagram.HasSubsystemNamed("body_fusion")
+    assert _upstream(diagram, "controller/previewer", "joint_state") == "machine/joint_sensor"
+    assert _upstream(diagram, "controller/previewer", "body_pose") == "machine/body_pose_sensor"
+    assert not {"joint_fusion", "body_fusion"} & _leaf_names(diagram)

@@ -194,7 +194,7 @@ def test_the_diagrams_soil_cuts_below_the_scenarios_one_ground():
     the terrain's): on a ground raised to 0.5 m, the edge at its initial height is that much
     deeper than on the level ground."""
     from dozer_drake.build.scenario_physics import initial_conditions
-    from dozer_drake.diagram import build_diagram, set_initial_state
+    from dozer_drake.build.diagram import build_diagram, find_system, set_initial_state
     from dozer_drake.loading import load_scenario
 
     depths = []
@@ -203,7 +203,7 @@ def test_the_diagrams_soil_cuts_below_the_scenarios_one_ground():
         diagram = build_diagram(scenario)
         context = diagram.CreateDefaultContext()
         set_initial_state(diagram, context, scenario)
-        soil = diagram.GetSubsystemByName("edge_load")
+        soil = find_system(diagram, "machine/edge_load")
         depth = soil.GetOutputPort("cut_depth").Eval(soil.GetMyContextFromRoot(context))[0]
         edge_z = initial_conditions(scenario).edge_position[1]
         assert depth == pytest.approx(max(elevation - edge_z, 0.0), abs=1e-12)

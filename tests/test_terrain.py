@@ -18,7 +18,7 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from dozer_drake.build.scenario_physics import initial_conditions
-from dozer_drake.diagram import build_diagram, set_initial_state
+from dozer_drake.build.diagram import build_diagram, find_system, set_initial_state
 from dozer_drake.loading import load_scenario
 from dozer_drake.simulation import simulate
 from dozer_drake.model.ground import (
@@ -421,15 +421,17 @@ def test_terrain_initial_state_rests_on_the_original_ground():
     set_initial_state(diagram, context, scenario)
 
     def output(system, port):
-        system = diagram.GetSubsystemByName(system)
+        system = find_system(diagram, system)
         return system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context))
 
-    np.testing.assert_array_equal(output("body_motion", "pose"), initial.body_pose)
-    np.testing.assert_array_equal(output("body_motion", "velocity"), initial.body_velocity)
-    np.testing.assert_allclose(output("body_pose", "y0"), initial.body_pose, rtol=0, atol=0)
-    np.testing.assert_array_equal(output("joint_state", "y0"), [0.05, 0.0])
-    np.testing.assert_allclose(output("edge_sensor", "edge_position"), initial.edge_position,
-                               rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(output("machine/body_motion", "pose"), initial.body_pose)
+    np.testing.assert_array_equal(output("machine/body_motion", "velocity"),
+                                  initial.body_velocity)
+    np.testing.assert_allclose(output("machine/body_pose", "y0"), initial.body_pose, rtol=0,
+                               atol=0)
+    np.testing.assert_array_equal(output("machine/joint_state", "y0"), [0.05, 0.0])
+    np.testing.assert_allclose(output("machine/edge_sensor", "edge_position"),
+                               initial.edge_position, rtol=0, atol=1e-12)
 
 
 def test_the_previewer_predicts_with_the_controllers_undercarriage():
@@ -440,8 +442,8 @@ def test_the_previewer_predicts_with_the_controllers_undercarriage():
         "nmpc.previewer.kind": "terrain", "model.undercarriage.track_length_m": 2.5,
         "model.undercarriage.frequency_hz": 4.0, "model.undercarriage.damping": 0.8})
     diagram = build_diagram(scenario)
-    motion, previewer = (diagram.GetSubsystemByName(name) for name in ("body_motion",
-                                                                        "previewer"))
+    motion, previewer = (find_system(diagram, path) for path in ("machine/body_motion",
+                                                                  "controller/previewer"))
     assert (motion.track_length_m, motion.frequency_rad_s, motion.damping) == (
         3.0, 2 * math.pi * 3.0, 1.0)
     assert (previewer.track_length_m, previewer.frequency_rad_s, previewer.damping) == (

@@ -13,7 +13,7 @@ def find_system(diagram: Diagram, path: str) -> System:
     its subsystems (or, past a leaf system, that it has none)."""
     system, walked = diagram, []
     for name in path.split("/"):
-        where = "/".join(walked) or f"the diagram {diagram.get_name()!r}"
+        where = repr("/".join(walked)) if walked else f"the diagram {diagram.get_name()!r}"
         if not isinstance(system, Diagram):
             raise LookupError(f"find_system: no system {path!r}: {where} is a "
                               f"{type(system).__name__}, not a diagram, so it has no "
