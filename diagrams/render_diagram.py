@@ -1,6 +1,6 @@
 """Renders a scenario's system diagram with Graphviz: `dozer-drake render`, from the repository.
 
-    python diagrams/render_diagram.py SCENARIO_OR_FILE [--out DIR] [--with-loggers]
+    python diagrams/render_diagram.py SCENARIO_OR_FILE [--out DIR] [--depth N] [--with-loggers]
 """
 
 import sys

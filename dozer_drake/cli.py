@@ -115,6 +115,7 @@ def _render(args: argparse.Namespace) -> int:
         raise UsageError(error) from error
     try:
         files = render_diagram(build_diagram(scenario), args.out or f"out/{scenario.name}",
+                               max_depths=tuple(range(1, args.depth + 1)),
                                loggers=args.with_loggers)
     except RuntimeError as error:
         raise UsageError(error) from error
@@ -122,13 +123,28 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _depth(text: str) -> int:
+    try:
+        depth = int(text)
+    except ValueError:
+        depth = 0
+    if depth < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid: accepted an integer >= 1")
+    return depth
+
+
 def _add_render(subparsers) -> None:
     parser = subparsers.add_parser(
         "render", help="render a scenario's system diagram with Graphviz (SVG and PNG)",
-        description="Builds the scenario's diagram and writes diagram.svg and diagram.png "
+        description="Builds the scenario's diagram and writes diagram.svg and diagram.png: "
+                    "the machine and the controller with the signals between them "
                     "(Graphviz's `dot` and pydot needed), without the signal loggers unless "
-                    "--with-loggers.")
+                    "--with-loggers; with --depth N also diagram_depth<n>.svg/png for each "
+                    "level n = 2..N, the systems inside them.")
     _add_scenario_and_out(parser)
+    parser.add_argument("--depth", type=_depth, default=1, metavar="N",
+                        help="render the nested diagrams down to depth N (default 1: the "
+                             "machine and the controller as two boxes; 2: their systems)")
     parser.add_argument("--with-loggers", action="store_true",
                         help="draw the VectorLogSink of every logged signal too")
     parser.set_defaults(func=_render)

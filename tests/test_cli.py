@@ -80,13 +80,17 @@ def test_metrics_agree_with_the_written_timeseries(run_folder):
     assert metrics["solve_ms_max"] == pytest.approx(np.max(solves["wall_ms"]))
 
 
-@pytest.mark.parametrize("argv", [["run", "no_such_scenario"],
-                                  ["compare", "--scenarios", "plant_moving"]])
-def test_bad_arguments_exit_with_one_line(argv, capsys):
+@pytest.mark.parametrize("argv, expected", [
+    (["run", "no_such_scenario"], "no_such_scenario"),
+    (["compare", "--scenarios", "plant_moving"], "plant_moving"),
+    (["render", "trench", "--depth", "0"], "--depth: '0' is invalid: accepted an integer >= 1"),
+])
+def test_bad_arguments_exit_with_one_line(argv, expected, capsys):
     with pytest.raises(SystemExit) as exit_info:
         cli.main(argv)
     assert exit_info.value.code == 2
-    assert "error:" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "error:" in err and expected in err
 
 
 PD_SHORT = """
@@ -164,8 +168,14 @@ def test_render_writes_the_diagram_without_loggers(tmp_path, capsys):
         pytest.skip("graphviz 'dot' is not installed")
     assert cli.main(["render", "trench", "--out", str(tmp_path)]) == 0
     svg = (tmp_path / "diagram.svg").read_text()
-    assert "name=controller" in svg and "name=hydraulics" in svg
+    # Depth 1: the two halves as closed boxes, the signals between them.
+    assert "name=machine" in svg and "name=controller" in svg and "name=hydraulics" not in svg
     assert "log_" not in svg and "VectorLogSink" not in svg
     assert (tmp_path / "diagram.png").stat().st_size > 0
+    assert not (tmp_path / "diagram_depth2.svg").exists()
+    assert cli.main(["render", "trench", "--out", str(tmp_path / "deep"), "--depth", "2"]) == 0
+    deep = (tmp_path / "deep" / "diagram_depth2.svg").read_text()
+    assert "name=hydraulics" in deep and "name=nmpc" in deep and "log_" not in deep
+    assert "name=hydraulics" not in (tmp_path / "deep" / "diagram.svg").read_text()
     assert cli.main(["render", "trench", "--out", str(tmp_path / "all"), "--with-loggers"]) == 0
     assert "name=log_edge_position" in (tmp_path / "all" / "diagram.svg").read_text()
