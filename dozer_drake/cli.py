@@ -22,6 +22,7 @@ import time
 from collections.abc import Sequence
 from importlib import metadata
 
+from dozer_drake import __version__
 from dozer_drake.analysis.outputs import run_to_folder
 from dozer_drake.control.backends import SOLVERS, solver_name
 from dozer_drake.errors import ConfigurationError, UsageError
@@ -155,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="dozer-drake",
         description="NMPC of a hydraulic bulldozer blade as a Drake system diagram.")
     parser.add_argument("--version", action="version",
-                        version=f"%(prog)s {metadata.version('dozer_drake')} (drake "
+                        version=f"%(prog)s {__version__} (drake "
                                 f"{metadata.version('drake')})")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_run(subparsers)
