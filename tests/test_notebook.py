@@ -28,5 +28,6 @@ def test_quickstart_notebook_runs(tmp_path, monkeypatch):
                for o in cell.outputs if o.output_type == "stream"]
     text = "".join(outputs)
     assert "world error max" in text and "matches the simulate() run" in text
+    assert "SpoolValve at machine/valve" in text  # find_system by a path into the machine
     assert not [o for cell in notebook.cells if cell.cell_type == "code"
                 for o in cell.outputs if o.output_type == "error"]
