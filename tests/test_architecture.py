@@ -405,14 +405,20 @@ def test_the_machine_alone_holds_the_blade_with_the_valve_centred(case):
     on level ground: nothing moves but by the integrator's error."""
     from dozer_drake.build.scenario_physics import initial_conditions
     from dozer_drake.loading import load_scenario
+    from dozer_drake.model.physics import holding_pressures
 
     name, overrides = MACHINE_CASES[case]
     scenario = load_scenario(name, overrides=dict(overrides, duration_s=HOLD_S))
     machine, simulator, output = _machine_alone(scenario, 0.0)
     assert [machine.get_input_port(i).get_name()
             for i in range(machine.num_input_ports())] == ["valve_command"]
-    theta0 = initial_conditions(scenario).theta1_rad
+    initial = initial_conditions(scenario)
+    theta0 = initial.theta1_rad
     pressures0, edge0 = output("true_pressures"), output("true_edge_position")
+    # Started where the blade is held (no edge load in these scenarios).
+    np.testing.assert_allclose(pressures0, holding_pressures(
+        scenario.plant.arm, scenario.plant.cylinder, theta0, scenario.initial_pressure_a_pa,
+        body_pitch=initial.body_pose[2]), rtol=1e-12)
     simulator.AdvanceTo(HOLD_S)
     theta, theta_dot = output("true_joint_state")
     # The static-equilibrium bounds of test_diagram.test_static_equilibrium_holds: 1e-6 rad,
