@@ -36,7 +36,9 @@ _EXPORTS = {
 }
 """Each exported name -> the module that defines it."""
 
-__all__ = [*_EXPORTS, "__version__"]
+__all__ = ["load_scenario", "load_study", "with_overrides", "Scenario", "build_diagram",
+           "build_machine", "build_controller", "set_initial_state", "find_system", "simulate",
+           "SimulationResult", "compute_metrics", "run_to_folder", "__version__"]
 
 
 def __getattr__(name: str):

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+
 def _require(condition: bool, name: str, accepted: str, value) -> None:
     if not condition:
         raise ValueError(f"{name} = {value!r} is invalid: accepted {accepted}")

@@ -13,10 +13,15 @@ import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
+from dozer_drake.build.diagram import (
+    SOLVE_LOG,
+    build_diagram,
+    find_system,
+    logged_outputs,
+    set_initial_state,
+)
 from dozer_drake.build.scenario_physics import desired_elevation
 from dozer_drake.control.records import SolveLog
-from dozer_drake.build.diagram import (SOLVE_LOG, build_diagram, find_system, logged_outputs,
-                                       set_initial_state)
 from dozer_drake.model import kinematics
 from dozer_drake.scenario import Scenario
 from dozer_drake.systems.terrain import TerrainBodyMotion

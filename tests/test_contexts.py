@@ -11,9 +11,14 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
+from dozer_drake.build.diagram import (
+    SOLVE_LOG,
+    build_diagram,
+    find_system,
+    logged_outputs,
+    set_initial_state,
+)
 from dozer_drake.control.records import FIELD_NAMES, SolveLog
-from dozer_drake.build.diagram import (SOLVE_LOG, build_diagram, find_system, logged_outputs,
-                                       set_initial_state)
 from dozer_drake.loading import load_scenario
 
 DURATION_S = 0.6

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from dozer_drake.build.scenario_physics import check_physics
 from dozer_drake.build.diagram import LOGGED_OUTPUTS, build_diagram, find_system
 from dozer_drake.build.machine import edge_load_trajectory
+from dozer_drake.build.scenario_physics import check_physics
 from dozer_drake.loading import load_scenario
 from dozer_drake.model import physics
 from dozer_drake.parameters import MachineParams

@@ -15,14 +15,14 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from dozer_drake.model import physics
 from dozer_drake.build.machine import body_motion_source
-from dozer_drake.systems.load_observer import LoadObserver
-from dozer_drake.parameters import MachineParams
-from dozer_drake.systems.plant import named_state, velocity_indices
+from dozer_drake.model import physics
 from dozer_drake.nmpc_settings import PredictionModelSettings
+from dozer_drake.parameters import MachineParams
 from dozer_drake.scenario import BodyMotion, EdgeLoad, Estimator, Reference, Scenario
 from dozer_drake.simulation import simulate
+from dozer_drake.systems.load_observer import LoadObserver
+from dozer_drake.systems.plant import named_state, velocity_indices
 
 P = MachineParams()
 ARM, CYL = P.arm, P.cylinder

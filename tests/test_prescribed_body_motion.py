@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from dozer_drake.build.machine import body_motion_source
-from dozer_drake.systems.plant import PrescribedBodyMotion, named_state, velocity_indices
 from dozer_drake.scenario import BodyMotion, Scenario
 from dozer_drake.simulation import simulate
+from dozer_drake.systems.plant import PrescribedBodyMotion, named_state, velocity_indices
 
 OMEGA = 30.0  # default correction frequency (rad/s): kp = OMEGA^2, kd = 2 OMEGA
 

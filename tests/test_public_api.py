@@ -5,10 +5,10 @@ import importlib
 import json
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 
 import dozer_drake
 
@@ -30,6 +30,7 @@ def test_all_lists_the_names_a_script_needs():
         "load_scenario", "load_study", "with_overrides", "Scenario", "build_diagram",
         "build_machine", "build_controller", "set_initial_state", "find_system", "simulate",
         "SimulationResult", "compute_metrics", "run_to_folder", "__version__"}
+    assert set(dozer_drake._EXPORTS) == set(dozer_drake.__all__) - {"__version__"}
 
 
 def test_an_unknown_name_is_an_attribute_error_naming_it():

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from dozer_drake.build.scenario_physics import controller_params, initial_conditions
 from dozer_drake.build.diagram import build_diagram, find_system
+from dozer_drake.build.scenario_physics import controller_params, initial_conditions
 from dozer_drake.loading import load_scenario, shipped_names
 from dozer_drake.model.kinematics import edge_in_world
 from dozer_drake.parameters import ArmParams, MachineParams

@@ -193,8 +193,8 @@ def test_the_diagrams_soil_cuts_below_the_scenarios_one_ground():
     """The soil load of a scenario measures the depth below its `ground` (the same ground as
     the terrain's): on a ground raised to 0.5 m, the edge at its initial height is that much
     deeper than on the level ground."""
-    from dozer_drake.build.scenario_physics import initial_conditions
     from dozer_drake.build.diagram import build_diagram, find_system, set_initial_state
+    from dozer_drake.build.scenario_physics import initial_conditions
     from dozer_drake.loading import load_scenario
 
     depths = []

@@ -17,10 +17,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from dozer_drake.build.scenario_physics import initial_conditions
 from dozer_drake.build.diagram import build_diagram, find_system, set_initial_state
+from dozer_drake.build.scenario_physics import initial_conditions
 from dozer_drake.loading import load_scenario
-from dozer_drake.simulation import simulate
 from dozer_drake.model.ground import (
     GroundGrid,
     cut_ground,
@@ -31,6 +30,7 @@ from dozer_drake.model.ground import (
 )
 from dozer_drake.parameters import UndercarriageParams
 from dozer_drake.scenario import GroundProfile, validate_tree
+from dozer_drake.simulation import simulate
 from dozer_drake.systems.terrain import TerrainBodyMotion
 
 # A coarse grid for the cutting geometry: x_i = 0.1 i, i = 0..20 (0 to 2 m).

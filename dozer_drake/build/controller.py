@@ -21,8 +21,12 @@ from pydrake.systems.primitives import (
 from pydrake.trajectories import PiecewisePolynomial
 
 from dozer_drake.build.lookup import find_system
-from dozer_drake.build.scenario_physics import (check_physics, controller_params,
-                                                desired_elevation, original_ground)
+from dozer_drake.build.scenario_physics import (
+    check_physics,
+    controller_params,
+    desired_elevation,
+    original_ground,
+)
 from dozer_drake.model import physics
 from dozer_drake.parameters import SensorParams
 from dozer_drake.scenario import Scenario, TestLaw

@@ -14,8 +14,12 @@ from pydrake.systems.primitives import Adder, MatrixGain, TrajectorySource, Zero
 from pydrake.trajectories import PiecewisePolynomial
 
 from dozer_drake.build.lookup import find_system
-from dozer_drake.build.scenario_physics import (body_path, check_physics, initial_conditions,
-                                                original_ground)
+from dozer_drake.build.scenario_physics import (
+    body_path,
+    check_physics,
+    initial_conditions,
+    original_ground,
+)
 from dozer_drake.model import physics
 from dozer_drake.scenario import EdgeLoad, Scenario
 from dozer_drake.systems.body_motion import BodyMotionSource
