@@ -65,44 +65,46 @@ def test_everything_off_builds_todays_diagram():
     assert "measured_state" in names
 
 
+def _check_wiring(diagram, wiring: dict[str, str]) -> None:
+    """wiring: "path.port" of an input -> the path of the leaf system that feeds it (every
+    mismatch reported at once)."""
+    found = {sink: _upstream(diagram, *sink.rsplit(".", 1)) for sink in wiring}
+    assert found == wiring
+
+
 def test_sensors_sit_between_the_plant_and_every_reader():
     scenario = with_overrides(Scenario(), dict(SENSED, **{"estimator.enabled": True}))
-    diagram = build_diagram(scenario)
-    # The joint and the body's pose and velocity through their gyro fusion, which is the
-    # controller's; the sensors are the machine's.
-    assert _upstream(diagram, "controller/previewer", "joint_state") == "controller/joint_fusion"
-    assert _upstream(diagram, "controller/joint_fusion", "measured_state") == "machine/joint_sensor"
-    assert _upstream(diagram, "controller/previewer", "body_pose") == "controller/body_fused_state"
-    assert _upstream(diagram, "controller/previewer", "body_velocity") == (
-        "controller/body_fused_state")
-    assert _upstream(diagram, "controller/body_fused_state", "u0") == "controller/body_fusion"
-    assert _upstream(diagram, "controller/body_fusion", "measured_state") == (
-        "controller/body_measured_state")
-    assert _upstream(diagram, "controller/body_measured_state", "u0") == "machine/body_pose_sensor"
-    assert _upstream(diagram, "controller/body_measured_state", "u1") == (
-        "machine/body_velocity_sensor")
-    assert _upstream(diagram, "controller/load_observer", "pressures") == "machine/pressures_sensor"
-    assert _upstream(diagram, "controller/load_observer", "joint_state") == (
-        "controller/joint_fusion")
-    assert _upstream(diagram, "controller/load_observer", "body_pose") == (
-        "controller/body_fused_state")
-    # No accelerometer model: the observer reads the body's exact accelerations.
-    assert _upstream(diagram, "controller/load_observer", "body_acceleration") == (
-        "machine/body_motion")
-    assert _upstream(diagram, "controller/measured_state", "u0") == "controller/joint_fusion"
-    assert _upstream(diagram, "controller/measured_state", "u1") == "machine/pressures_sensor"
-    # The spool is predicted from the commands, not read from the plant's valve.
-    assert _upstream(diagram, "controller/measured_state", "u2") == "controller/spool_predictor"
-    assert _upstream(diagram, "controller/spool_predictor", "command") == "controller/nmpc"
-    # The metrics keep measuring the true edge.
-    assert _upstream(diagram, "machine/edge_sensor", "plant_state") == "machine/plant"
+    _check_wiring(build_diagram(scenario), {
+        # The joint and the body's pose and velocity through their gyro fusion, which is the
+        # controller's; the sensors are the machine's.
+        "controller/previewer.joint_state": "controller/joint_fusion",
+        "controller/joint_fusion.measured_state": "machine/joint_sensor",
+        "controller/previewer.body_pose": "controller/body_fused_state",
+        "controller/previewer.body_velocity": "controller/body_fused_state",
+        "controller/body_fused_state.u0": "controller/body_fusion",
+        "controller/body_fusion.measured_state": "controller/body_measured_state",
+        "controller/body_measured_state.u0": "machine/body_pose_sensor",
+        "controller/body_measured_state.u1": "machine/body_velocity_sensor",
+        "controller/load_observer.pressures": "machine/pressures_sensor",
+        "controller/load_observer.joint_state": "controller/joint_fusion",
+        "controller/load_observer.body_pose": "controller/body_fused_state",
+        # No accelerometer model: the observer reads the body's exact accelerations.
+        "controller/load_observer.body_acceleration": "machine/body_motion",
+        "controller/measured_state.u0": "controller/joint_fusion",
+        "controller/measured_state.u1": "machine/pressures_sensor",
+        # The spool is predicted from the commands, not read from the plant's valve.
+        "controller/measured_state.u2": "controller/spool_predictor",
+        "controller/spool_predictor.command": "controller/nmpc",
+        # The metrics keep measuring the true edge.
+        "machine/edge_sensor.plant_state": "machine/plant",
+    })
 
 
 def test_measure_spool_reads_the_valve_through_a_sensor():
     scenario = with_overrides(Scenario(), dict(SENSED, **{"sensors.measure_spool": True}))
     diagram = build_diagram(scenario)
-    assert _upstream(diagram, "controller/measured_state", "u2") == "machine/spool_sensor"
-    assert _upstream(diagram, "machine/spool_sensor", "true") == "machine/valve"
+    _check_wiring(diagram, {"controller/measured_state.u2": "machine/spool_sensor",
+                            "machine/spool_sensor.true": "machine/valve"})
     assert "spool_predictor" not in _leaf_names(diagram)
 
 
@@ -110,22 +112,23 @@ def test_compensated_delays_are_wired_through_the_compensator_and_the_dead_time(
     scenario = with_overrides(Scenario(), dict(SENSED, **{
         "delays.measurement_s": 0.01, "delays.valve_dead_time_s": 0.02,
         "delays.compensate": True}))
-    diagram = build_diagram(scenario)
-    assert _upstream(diagram, "controller/nmpc", "state") == "controller/delay_compensator"
-    # The pilot stage's dead time is the machine's, fed the controller's command across the
-    # boundary; the spool predictor reads the controller's own model of it, fed the same.
-    assert _upstream(diagram, "machine/valve", "command") == "machine/valve_dead_time"
-    assert _upstream(diagram, "machine/valve_dead_time", "u") == "controller/nmpc"
-    assert _upstream(diagram, "controller/spool_predictor", "command") == (
-        "controller/valve_dead_time_model")
-    assert _upstream(diagram, "controller/valve_dead_time_model", "u") == "controller/nmpc"
-    assert _upstream(diagram, "controller/measured_state", "u2") == "controller/spool_echo"
+    _check_wiring(build_diagram(scenario), {
+        "controller/nmpc.state": "controller/delay_compensator",
+        # The pilot stage's dead time is the machine's, fed the controller's command across
+        # the boundary; the spool predictor reads the controller's own model of it, fed the
+        # same.
+        "machine/valve.command": "machine/valve_dead_time",
+        "machine/valve_dead_time.u": "controller/nmpc",
+        "controller/spool_predictor.command": "controller/valve_dead_time_model",
+        "controller/valve_dead_time_model.u": "controller/nmpc",
+        "controller/measured_state.u2": "controller/spool_echo",
+    })
     assert scenario.measurement_age_s() == pytest.approx(0.02)
 
 
 def test_valve_sees_the_controllers_command_exactly_the_dead_time_later():
-    """In the built diagram (the machine's `valve_dead_time` hold, build.machine._pilot_stage): the
-    command the valve receives switches from the controller's command of t_{k-1} to that of
+    """In the built diagram (the machine's `valve_dead_time` hold, build.machine._pilot_stage):
+    the command the valve receives switches from the controller's command of t_{k-1} to that of
     t_k at t_k + d, not before, not later. Read just before and just after each switch. The
     dead time 25 ms does not divide Ts (40 ms), so a hold with another period also fails."""
     scenario = with_overrides(Scenario(), {"controller": "nmpc",
@@ -179,6 +182,6 @@ def test_zero_time_constants_read_the_sensors_directly():
         "sensors.fusion.joint_time_constant_s": 0.0,
         "sensors.fusion.pitch_time_constant_s": 0.0}))
     diagram = build_diagram(scenario)
-    assert _upstream(diagram, "controller/previewer", "joint_state") == "machine/joint_sensor"
-    assert _upstream(diagram, "controller/previewer", "body_pose") == "machine/body_pose_sensor"
+    _check_wiring(diagram, {"controller/previewer.joint_state": "machine/joint_sensor",
+                            "controller/previewer.body_pose": "machine/body_pose_sensor"})
     assert not {"joint_fusion", "body_fusion"} & _leaf_names(diagram)
