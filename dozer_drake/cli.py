@@ -22,6 +22,7 @@ import time
 from collections.abc import Sequence
 from importlib import metadata
 
+from dozer_drake import __version__
 from dozer_drake.analysis.outputs import run_to_folder
 from dozer_drake.control.backends import SOLVERS, solver_name
 from dozer_drake.errors import ConfigurationError, UsageError
@@ -107,7 +108,7 @@ def _add_run(subparsers) -> None:
 
 def _render(args: argparse.Namespace) -> int:
     from dozer_drake.analysis.visualization import render_diagram
-    from dozer_drake.diagram import build_diagram
+    from dozer_drake.build.diagram import build_diagram
 
     try:
         scenario = load_scenario(args.scenario)
@@ -115,6 +116,7 @@ def _render(args: argparse.Namespace) -> int:
         raise UsageError(error) from error
     try:
         files = render_diagram(build_diagram(scenario), args.out or f"out/{scenario.name}",
+                               max_depths=tuple(range(1, args.depth + 1)),
                                loggers=args.with_loggers)
     except RuntimeError as error:
         raise UsageError(error) from error
@@ -122,13 +124,28 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _depth(text: str) -> int:
+    try:
+        depth = int(text)
+    except ValueError:
+        depth = 0
+    if depth < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid: accepted an integer >= 1")
+    return depth
+
+
 def _add_render(subparsers) -> None:
     parser = subparsers.add_parser(
         "render", help="render a scenario's system diagram with Graphviz (SVG and PNG)",
-        description="Builds the scenario's diagram and writes diagram.svg and diagram.png "
+        description="Builds the scenario's diagram and writes diagram.svg and diagram.png: "
+                    "the machine and the controller with the signals between them "
                     "(Graphviz's `dot` and pydot needed), without the signal loggers unless "
-                    "--with-loggers.")
+                    "--with-loggers; with --depth N also diagram_depth<n>.svg/png for each "
+                    "level n = 2..N, the systems inside them.")
     _add_scenario_and_out(parser)
+    parser.add_argument("--depth", type=_depth, default=1, metavar="N",
+                        help="render the nested diagrams down to depth N (default 1: the "
+                             "machine and the controller as two boxes; 2: their systems)")
     parser.add_argument("--with-loggers", action="store_true",
                         help="draw the VectorLogSink of every logged signal too")
     parser.set_defaults(func=_render)
@@ -139,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="dozer-drake",
         description="NMPC of a hydraulic bulldozer blade as a Drake system diagram.")
     parser.add_argument("--version", action="version",
-                        version=f"%(prog)s {metadata.version('dozer_drake')} (drake "
+                        version=f"%(prog)s {__version__} (drake "
                                 f"{metadata.version('drake')})")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_run(subparsers)

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+
 def _require(condition: bool, name: str, accepted: str, value) -> None:
     if not condition:
         raise ValueError(f"{name} = {value!r} is invalid: accepted {accepted}")
@@ -527,6 +528,13 @@ class SensorParams:
                  "SensorParams.sample_period_s", "a period in [1e-4, 0.1] s",
                  self.sample_period_s)
         _non_negative(self, "spool_noise")
+
+    @property
+    def reads_spool(self) -> bool:
+        """Whether the controller reads the spool state from the machine: the exact one without
+        sensor models, a spool position sensor's with measure_spool. False: it predicts the
+        spool from its own commands."""
+        return not self.enabled or self.measure_spool
 
 
 @dataclass
