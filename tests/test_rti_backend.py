@@ -438,3 +438,84 @@ def test_feedback_on_an_infeasible_qp_keeps_the_prepared_plan(controllers):
     result = controller.backend.feedback(controller.problem_at(X_REST, SMALL), prepared)
     assert not result.success and result.status == "kInfeasibleConstraints"
     np.testing.assert_array_equal(result.plan, prepared.plan)
+
+
+# --- The QP's unconstrained shortcut ------------------------------------------------------
+
+
+def _osqp_step(hessian, gradient, plan, theta, sens, joint_range):
+    """The same QP solved by OSQP through a MathematicalProgram built here."""
+    from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+
+    prog = MathematicalProgram()
+    du = prog.NewContinuousVariables(NC, "du")
+    prog.AddQuadraticCost(hessian, gradient, du, is_convex=True)
+    prog.AddBoundingBoxConstraint(INPUT_BOUNDS[0] - plan, INPUT_BOUNDS[1] - plan, du)
+    prog.AddLinearConstraint(sens, joint_range[0] - theta, joint_range[1] - theta, du)
+    options = SolverOptions()
+    for name, value in (("eps_abs", 1e-10), ("eps_rel", 1e-10), ("polishing", 1)):
+        options.SetOption(OsqpSolver.id(), name, value)
+    result = OsqpSolver().Solve(prog, None, options)
+    assert result.is_success()
+    return result.GetSolution(du)
+
+
+def _random_qp(seed, gradient_scale):
+    rng = np.random.default_rng(seed)
+    sens = 0.01 * rng.normal(size=(NP, NC))
+    hessian = 2.0 * sens.T @ sens + 1e-3 * np.eye(NC)
+    plan = rng.uniform(-0.5, 0.5, NC)
+    theta = np.full(NP, 0.05) + 1e-3 * rng.normal(size=NP)
+    return hessian, gradient_scale * rng.normal(size=NC), plan, theta, sens
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_unconstrained_step_is_osqps_solution_where_no_bound_binds(seed):
+    """A small gradient: OSQP's solution (tight tolerances) keeps every bound inactive, and the
+    shortcut returns it (to OSQP's tolerance)."""
+    from dozer_drake.control.rti_backend import unconstrained_step
+
+    hessian, gradient, plan, theta, sens = _random_qp(seed, 1e-5)
+    expected = _osqp_step(hessian, gradient, plan, theta, sens, JOINT_RANGE)
+    step = unconstrained_step(hessian, gradient, plan, theta, sens, INPUT_BOUNDS, JOINT_RANGE)
+    assert step is not None
+    np.testing.assert_allclose(step, expected, atol=1e-7)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_unconstrained_step_declines_where_a_bound_binds(seed):
+    """A large gradient drives the unconstrained minimiser out of the box: the shortcut
+    declines (None) and OSQP's solution lies on a bound."""
+    from dozer_drake.control.rti_backend import unconstrained_step
+
+    hessian, gradient, plan, theta, sens = _random_qp(seed, 1.0)
+    assert unconstrained_step(hessian, gradient, plan, theta, sens, INPUT_BOUNDS,
+                              JOINT_RANGE) is None
+    expected = _osqp_step(hessian, gradient, plan, theta, sens, JOINT_RANGE)
+    assert np.isclose(np.abs(plan + expected), 1.0, atol=1e-6).any()
+
+
+@pytest.mark.parametrize("bad", ["hessian", "gradient", "theta", "sens"])
+def test_the_unconstrained_step_declines_a_non_finite_part(bad):
+    from dozer_drake.control.rti_backend import unconstrained_step
+
+    parts = dict(zip(("hessian", "gradient", "plan", "theta", "sens"), _random_qp(0, 1e-5)))
+    parts[bad].flat[0] = math.nan
+    assert unconstrained_step(*parts.values(), INPUT_BOUNDS, JOINT_RANGE) is None
+
+
+def test_the_backends_qp_step_equals_osqps_on_a_real_linearisation(controllers):
+    """The backend's QP on a real linearisation (no bound active): its step equals OSQP's on
+    the same QP, and the cost it reports is the QP model's at that step."""
+    controller = controllers()
+    problem = controller.problem_at(X_REST, SMALL)
+    theta, sens = problem.trajectory(SMALL_START)
+    cost, gradient = problem.cost_and_gradient(SMALL_START)
+    hessian = problem.gauss_newton_hessian(SMALL_START)
+    step, status, predicted = controller.backend._solve_qp(SMALL_START, theta, sens, cost,
+                                                           gradient, hessian)
+    expected = _osqp_step(hessian, gradient, SMALL_START, theta, sens, JOINT_RANGE)
+    np.testing.assert_allclose(step, expected, atol=1e-7)
+    # The QP's model cost at the step, by hand.
+    assert predicted == pytest.approx(cost + gradient @ step + 0.5 * step @ hessian @ step,
+                                      rel=1e-12)

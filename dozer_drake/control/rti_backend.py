@@ -45,6 +45,10 @@ from dozer_drake.control.ocp import (INPUT_BOUNDS, DeadlineReached, Ocp, Program
 from dozer_drake.control.records import QP_FAILED
 from dozer_drake.nmpc_settings import Rti, TimingSettings
 
+UNCONSTRAINED = "kSolutionFound"
+"""The status of a QP solved by its unconstrained minimiser (no bound active): the solution
+result MathematicalProgram's solvers report for a solved QP."""
+
 QP_TOLERANCE = 1e-7
 """OSQP's eps_abs/eps_rel and Clarabel's tolerances: OSQP's default 1e-3 is loose on the
 cost's scale (cost_scale 1e3): its error in du would be a visible wobble of the command."""
@@ -71,6 +75,27 @@ def make_qp_solver(settings: Rti, timing: TimingSettings):
         raise ValueError(f"Rti.qp_solver = {settings.qp_solver!r}: accepted 'osqp' or "
                          "'clarabel'")
     return solver, options
+
+
+def unconstrained_step(hessian, gradient, plan, theta, sens, box, joint_range):
+    """The QP's solution -H^-1 g where it keeps the box (plan + du) and the linearised joint
+    range (theta + S du), else None (a bound is active, or a part is not finite: every
+    comparison with NaN is false).
+
+    The QP is strictly convex (H has the floor on its diagonal), so where its unconstrained
+    minimiser is feasible that is its solution, exactly: a 5 x 5 solve instead of OSQP's set-up
+    and iterations through MathematicalProgram, on most samples (no bound is active away from
+    the input limits and the stops)."""
+    try:
+        step = -np.linalg.solve(hessian, gradient)
+    except np.linalg.LinAlgError:
+        return None
+    moved = theta + sens @ step
+    target = plan + step
+    if ((target >= box[0]).all() and (target <= box[1]).all()
+            and (moved >= joint_range[0]).all() and (moved <= joint_range[1]).all()):
+        return step
+    return None
 
 
 @dataclass(frozen=True)
@@ -183,12 +208,17 @@ class RtiBackend:
 
     def _solve_qp(self, plan, theta, sens, cost, gradient, hessian):
         """The Gauss-Newton QP of a linearisation theta + S du at `plan` (see qp_step)."""
+        lo, hi = INPUT_BOUNDS
+        joint_lo, joint_hi = self._ocp.joint_range
+        step = unconstrained_step(hessian, gradient, plan, theta, sens, (lo, hi),
+                                  (joint_lo, joint_hi))
+        if step is not None:
+            return step, UNCONSTRAINED, float(cost + gradient @ step
+                                              + 0.5 * step @ hessian @ step)
         if not all_finite(theta, sens, gradient, hessian):
             # A diverged rollout (see prediction.py's limit of validity); Drake's coefficient
             # updates would abort the process on it.
             return None, QP_FAILED, math.nan
-        lo, hi = INPUT_BOUNDS
-        joint_lo, joint_hi = self._ocp.joint_range
         self._cost.evaluator().UpdateCoefficients(hessian, gradient, cost,
                                                   is_convex=True)
         self._box.evaluator().set_bounds(lo - plan, hi - plan)
