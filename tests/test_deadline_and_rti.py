@@ -265,12 +265,13 @@ def test_prepared_iteration_round_trips_through_its_context_vector():
     rng = np.random.default_rng(7)
     prepared = PreparedIteration(rng.normal(size=6), rng.normal(size=NC), rng.normal(size=NP),
                                  rng.normal(size=(NP, NC)), rng.normal(size=(NP, 6)),
-                                 rng.normal(size=(NC, NC)), rng.normal(size=NC))
+                                 rng.normal(size=(NC, NC)), rng.normal(size=NC),
+                                 rng.normal(size=(NC, NC)))
     vector = prepared.to_vector()
     assert vector.shape == (PreparedIteration.size(NP, NC),)
     back = PreparedIteration.from_vector(vector, NP, NC)
     for name in ("x0", "plan", "theta", "input_sensitivity", "state_sensitivity", "hessian",
-                 "gradient"):
+                 "gradient", "hessian_inverse"):
         np.testing.assert_array_equal(getattr(back, name), getattr(prepared, name))
     assert PreparedIteration.from_vector(PreparedIteration.none_vector(NP, NC), NP, NC) is None
 

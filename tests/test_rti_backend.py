@@ -348,6 +348,8 @@ def _assert_linearised_at(prepared, controller, x0, reference, plan):
                                rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(prepared.hessian, fresh.gauss_newton_hessian(plan),
                                rtol=1e-12)
+    np.testing.assert_allclose(prepared.hessian_inverse @ prepared.hessian, np.eye(NC),
+                               atol=1e-9)
 
 
 def test_prepare_linearises_at_its_iterations_plan(controllers):

@@ -77,7 +77,8 @@ def make_qp_solver(settings: Rti, timing: TimingSettings):
     return solver, options
 
 
-def unconstrained_step(hessian, gradient, plan, theta, sens, box, joint_range):
+def unconstrained_step(hessian, gradient, plan, theta, sens, box, joint_range,
+                       hessian_inverse=None):
     """The QP's solution -H^-1 g where it keeps the box (plan + du) and the linearised joint
     range (theta + S du), else None (a bound is active, or a part is not finite: every
     comparison with NaN is false).
@@ -85,11 +86,15 @@ def unconstrained_step(hessian, gradient, plan, theta, sens, box, joint_range):
     The QP is strictly convex (H has the floor on its diagonal), so where its unconstrained
     minimiser is feasible that is its solution, exactly: a 5 x 5 solve instead of OSQP's set-up
     and iterations through MathematicalProgram, on most samples (no bound is active away from
-    the input limits and the stops)."""
-    try:
-        step = -np.linalg.solve(hessian, gradient)
-    except np.linalg.LinAlgError:
-        return None
+    the input limits and the stops). With hessian_inverse (H^-1, prepared) the solve is a
+    product."""
+    if hessian_inverse is not None:
+        step = -(hessian_inverse @ gradient)
+    else:
+        try:
+            step = -np.linalg.solve(hessian, gradient)
+        except np.linalg.LinAlgError:
+            return None
     moved = theta + sens @ step
     target = plan + step
     if ((target >= box[0]).all() and (target <= box[1]).all()
@@ -117,6 +122,9 @@ class PreparedIteration:
     gradient: np.ndarray
     """The predicted problem's cost gradient at plan (Nc): what the feedback takes as
     stationary (see `feedback`)."""
+    hessian_inverse: np.ndarray
+    """The inverse of `hessian` (Nc x Nc), prepared: the feedback's QP step where no bound
+    binds is then one product (`unconstrained_step`)."""
 
     @staticmethod
     def _layout(prediction_horizon: int, control_horizon: int):
@@ -124,7 +132,7 @@ class PreparedIteration:
         np_, nc = prediction_horizon, control_horizon
         return (("x0", (6,)), ("plan", (nc,)), ("theta", (np_,)),
                 ("input_sensitivity", (np_, nc)), ("state_sensitivity", (np_, 6)),
-                ("hessian", (nc, nc)), ("gradient", (nc,)))
+                ("hessian", (nc, nc)), ("gradient", (nc,)), ("hessian_inverse", (nc, nc)))
 
     @staticmethod
     def size(prediction_horizon: int, control_horizon: int) -> int:
@@ -206,12 +214,13 @@ class RtiBackend:
         return self._solve_qp(plan, theta, sens, cost, gradient,
                               problem.gauss_newton_hessian(plan))
 
-    def _solve_qp(self, plan, theta, sens, cost, gradient, hessian):
-        """The Gauss-Newton QP of a linearisation theta + S du at `plan` (see qp_step)."""
+    def _solve_qp(self, plan, theta, sens, cost, gradient, hessian, hessian_inverse=None):
+        """The Gauss-Newton QP of a linearisation theta + S du at `plan` (see qp_step):
+        `unconstrained_step` where no bound binds, else OSQP (or Clarabel)."""
         lo, hi = INPUT_BOUNDS
         joint_lo, joint_hi = self._ocp.joint_range
         step = unconstrained_step(hessian, gradient, plan, theta, sens, (lo, hi),
-                                  (joint_lo, joint_hi))
+                                  (joint_lo, joint_hi), hessian_inverse)
         if step is not None:
             return step, UNCONSTRAINED, float(cost + gradient @ step
                                               + 0.5 * step @ hessian @ step)
@@ -245,7 +254,8 @@ class RtiBackend:
                                                       prepared.plan)
         step, status, predicted = self._solve_qp(prepared.plan, theta,
                                                  prepared.input_sensitivity, cost,
-                                                 gradient - prepared.gradient, prepared.hessian)
+                                                 gradient - prepared.gradient, prepared.hessian,
+                                                 prepared.hessian_inverse)
         if step is None:
             return ProgramResult(plan=prepared.plan, success=False, status=status,
                                  cost=math.nan, iteration_limited=False, iterations=0)
@@ -268,9 +278,10 @@ class RtiBackend:
         hessian = problem.gauss_newton_hessian_of(sens)
         if not all_finite(theta, sens, state_sensitivity, hessian, gradient):
             return None
+        hessian_inverse = np.linalg.inv(hessian)  # SPD: the floor is on its diagonal
         return PreparedIteration(np.array(problem.data.x0, dtype=float), np.array(plan),
                                  theta.copy(), sens.copy(), state_sensitivity.copy(), hessian,
-                                 gradient)
+                                 gradient, hessian_inverse)
 
     @staticmethod
     def _line_search(problem: ShootingProblem, plan, step, halvings: int = 3):
