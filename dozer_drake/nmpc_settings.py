@@ -249,7 +249,8 @@ class Rti:
     """No further iteration after a step that moved no input by this much (> 0): the valve's
     command resolution is far coarser."""
     qp_solver: str = "osqp"
-    """The QP solver Drake ships that solves the QP: "osqp" or "clarabel"."""
+    """The QP solver Drake ships that solves the QP where a bound binds: "osqp" or "clarabel"
+    (elsewhere the unconstrained minimiser is the QP's solution, control.rti_backend)."""
 
     def __post_init__(self):
         _integer_in(self, "iterations", 1, 10)

@@ -29,6 +29,13 @@ Rti.preparation False) every iteration runs at the measured state, in the feedba
 What does not depend on the measurement at all is prepared once, at construction: the QP is
 built once with MathematicalProgram and each solve only updates its coefficients (no program is
 built in the loop).
+
+The QP is strictly convex, so where its unconstrained minimiser -H^-1 g keeps the box and the
+linearised joint range, that is its solution (`unconstrained_step`; H^-1 is prepared with the
+linearisation): OSQP is called only where a bound binds. On the trench and the stationary
+scenario no feedback needed it, and the feedback's CPU time fell from 0.63 to 0.30 ms median
+(issue 19; OSQP's set-up through MathematicalProgram, its solution and the finiteness checks
+before it were half of it).
 """
 
 from __future__ import annotations
