@@ -30,7 +30,7 @@ r = dozer_drake.simulate(sc)
 cpu, wall, prepared = np.array(cpu) * 1e3, np.array(wall) * 1e3, np.array(prepared)
 c = cpu[prepared]; w = wall[prepared]
 we = np.abs(r.world_error_m).max() * 1e3
-print(f"{name}: max world error {we:.4f} mm; prepared feedbacks {prepared.sum()}/{len(prepared)}: "
+print(f"{name}: max world error {we:.4f} mm; failures {r.solve_log.failures}; prepared feedbacks {prepared.sum()}/{len(prepared)}: "
       f"CPU ms median {np.median(c):.4f} p99 {np.percentile(c, 99):.4f} max {c.max():.4f}; "
       f"wall ms median {np.median(w):.4f} p99 {np.percentile(w, 99):.4f}")
 if PROFILE:
