@@ -19,11 +19,9 @@ def _solve(self, *args, **kw):
     cpu.append(c1 - c0); wall.append(w1 - w0); prepared.append(out[1].prepared)
     return out
 nmpc_mod.NmpcController._solve = _solve
-sets = {k: v for k, v in sets.items() if not k.startswith("--")}
-sc = dozer_drake.load_scenario(name)
-sc = dozer_drake.with_overrides(sc, {"nmpc.timing.deadline_ms": "inf", "nmpc.solver": "!Rti {}", **sets}) if False else sc
 from dozer_drake.nmpc_settings import Rti
 import dataclasses
+sc = dozer_drake.load_scenario(name)
 sc = dozer_drake.with_overrides(sc, {"nmpc.timing.deadline_ms": "inf", **sets})
 sc = dataclasses.replace(sc, nmpc=dataclasses.replace(sc.nmpc, solver=Rti()))
 r = dozer_drake.simulate(sc)
