@@ -521,3 +521,22 @@ def test_the_backends_qp_step_equals_osqps_on_a_real_linearisation(controllers):
     # The QP's model cost at the step, by hand.
     assert predicted == pytest.approx(cost + gradient @ step + 0.5 * step @ hessian @ step,
                                       rel=1e-12)
+
+
+def test_the_feedback_with_the_prepared_inverse_is_osqps_step_of_its_qp(controllers):
+    """The feedback at a measured state off the predicted one: its plan is the prepared plan
+    plus OSQP's solution of the QP built here from the prepared linearisation (theta corrected
+    to first order, the gradient less the prepared one), not from the backend."""
+    controller = controllers()
+    prepared = controller.backend.prepare(
+        controller.problem_at(X_REST, SMALL, state_sensitivity=True), SMALL_START)
+    x0 = X_REST + np.array([2e-4, 1e-3, 0.05, -0.05, 0.0, 0.0])
+    problem = controller.problem_at(x0, SMALL)
+    result = controller.backend.feedback(problem, prepared)
+    theta = prepared.theta + prepared.state_sensitivity @ (x0 - prepared.x0)
+    _, gradient = problem.cost_and_gradient_of(theta, prepared.input_sensitivity,
+                                               prepared.plan)
+    expected = _osqp_step(prepared.hessian, gradient - prepared.gradient, prepared.plan, theta,
+                          prepared.input_sensitivity, JOINT_RANGE)
+    assert result.success and np.max(np.abs(expected)) > 1e-4  # the measurement moved it
+    np.testing.assert_allclose(result.plan, prepared.plan + expected, atol=1e-7)
