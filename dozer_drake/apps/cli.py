@@ -1,8 +1,10 @@
 """The `dozer-drake` console command: every command of the package, one subcommand each.
 
     dozer-drake run SCENARIO_OR_FILE [--out DIR] [--solver NAME] [--set PATH=VALUE ...]
-                    [--meshcat] [--realtime] [--wait [SECONDS]] [--quiet] [--lcm [--lcm-url URL] [--sync]]
+                    [--meshcat] [--realtime] [--wait [SECONDS]] [--quiet] [--lcm [--lcm-url URL] [--sync]
+                    [--realtime-rate R] [--compare]]
     dozer-drake machine SCENARIO_OR_FILE [--out DIR] [--set ...] [--lcm-url URL] [--sync]
+                        [--realtime-rate R]
     dozer-drake controller SCENARIO_OR_FILE [--out DIR] [--set ...] [--lcm-url URL]
                            [--replay LCMLOG]
     dozer-drake render SCENARIO_OR_FILE [--out DIR] [--depth N] [--with-loggers]
@@ -46,8 +48,14 @@ def _run(args: argparse.Namespace) -> int:
         from dozer_drake.apps.lcm_run import run_over_lcm
         from dozer_drake.bus.channels import DEFAULT_URL
 
-        return run_over_lcm(args.scenario, args.set, args.out, args.lcm_url or DEFAULT_URL,
-                            args.quiet, args.sync)
+        url = args.lcm_url or DEFAULT_URL
+        if args.compare:
+            from dozer_drake.apps.lcm_compare import compare_over_lcm
+
+            return compare_over_lcm(args.scenario, args.set, args.out, url, args.realtime_rate,
+                                    args.sync)
+        return run_over_lcm(args.scenario, args.set, args.out, url, args.quiet, args.sync,
+                            args.realtime_rate)
     try:
         overrides = dict(parse_assignment(text) for text in args.set)
         scenario = load_scenario(args.scenario, overrides=overrides, solver=args.solver)
@@ -120,6 +128,15 @@ def _add_run(subparsers) -> None:
     parser.add_argument("--sync", action="store_true",
                         help="with --lcm: the machine in lock-step with the controller "
                              "(`dozer-drake machine --sync`), for a busy computer")
+    parser.add_argument("--realtime-rate", type=machine_process.realtime_rate, default=1.0,
+                        metavar="R",
+                        help="with --lcm: the machine paced at R times real time (default 1), "
+                             "the controller following its clock")
+    parser.add_argument("--compare", action="store_true",
+                        help="with --lcm: run the scenario in-process too and print how the "
+                             "two-process run differs from it (world error), the message rates, "
+                             "the bus's latencies and the samples the controller skipped "
+                             "(compare.json)")
     parser.set_defaults(func=_run)
 
 

@@ -7,8 +7,9 @@ stamped t_j on every channel it reads, so that it sees what the in-process contr
 (the sample held before t_j's update), and it publishes each command just after its sample.
 If nothing of the machine arrives for `peer_timeout_s` (default 2 Ts; sensors or the machine's
 heartbeat) it reports the lost machine and exits with `LOST_PEER_STATUS`. At the end it writes
-controller.npz (its logs), solves.csv (NMPC) and bus_controller.json (messages received, how
-far the machine was ahead). `replay_controller` runs it offline on an LCM log.
+controller.npz (its logs), solves.csv (NMPC), bus_controller.json (messages received, samples
+skipped) and the raw timings of `bus.timing`. Late, it skips to the newest sample rather than
+queueing (`ControllerProcess.step`). `replay_controller` runs it offline on an LCM log.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.lcm import DrakeLcm
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, InitializeParams, Simulator
 
 from dozer_drake.build.controller import set_controller_initial_state
 from dozer_drake.build.diagram import SOLVE_LOG
@@ -30,6 +31,7 @@ from dozer_drake.build.lookup import find_system
 from dozer_drake.bus.channels import CONTROLLER_STATUS_CHANNEL, DEFAULT_URL, HEARTBEAT_CHANNEL
 from dozer_drake.bus.codec import from_utime, to_utime
 from dozer_drake.bus.dozer_lcm import signal_t
+from dozer_drake.bus.timing import ARRIVAL_PREFIX, CONTROLLER_TIMING
 from dozer_drake.bus.processes import (
     COMMAND_PUBLISH_OFFSET_S,
     build_controller_process,
@@ -46,6 +48,10 @@ CONTROLLER_LOGS, CONTROLLER_REPORT = "controller.npz", "bus_controller.json"
 """The controller's files in the output folder; the report is written last."""
 SOLVE_RECORDS = "solve_records"
 """The NMPC's solve records in controller.npz (samples x RECORD_SIZE, `SolveLog`)."""
+
+SKIP_TO_AFTER_S = 2 * COMMAND_PUBLISH_OFFSET_S
+"""A step that skips samples starts this long after the last skipped one: after its instant's
+events and its command publish, so that none of them fires."""
 
 LOST_PEER_STATUS = 3
 """The controller's exit status when it lost the machine."""
@@ -71,8 +77,16 @@ class ControllerProcess:
         """The newest stamp (s) received on each channel read."""
         self.received = 0
         self.last_arrival = time.monotonic()
-        self.ahead_steps = 0
-        """Steps at whose start the machine had already sent a later sample."""
+        self.skip_ahead = True
+        """Whether a late step skips to the newest sample (`step`); off, it steps through
+        every sample in turn (queueing)."""
+        self.skipped: list[int] = []
+        """The indices of the sensor samples skipped (t = index * period_s)."""
+        self.step_walls: list[tuple[int, float, float]] = []
+        """(sample index, wall time (time.time()) at the step's start, and at its end, when
+        its command has been published), per step."""
+        self.arrivals: dict[str, list[tuple[int, float]]] = {}
+        """Per channel read, (utime, wall time of arrival (time.time())) of each message."""
         self.channels = list(controller_channels(find_system(self.diagram, "controller"))
                               .values())
         for channel in self.channels:
@@ -86,8 +100,9 @@ class ControllerProcess:
         self.last_arrival = time.monotonic()
 
     def _on_signal(self, channel: str, data: bytes) -> None:
-        self.latest[channel] = max(self.latest.get(channel, -math.inf),
-                                   from_utime(signal_t.decode(data).utime))
+        utime = signal_t.decode(data).utime
+        self.arrivals.setdefault(channel, []).append((utime, time.time()))
+        self.latest[channel] = max(self.latest.get(channel, -math.inf), from_utime(utime))
         self.received += 1
         self.last_arrival = time.monotonic()
 
@@ -96,11 +111,16 @@ class ControllerProcess:
         """The sensor sample the next step processes."""
         return self.step_index * self.period_s
 
+    def newest_index(self) -> int:
+        """The newest sensor sample every channel read has delivered (its index: t = index *
+        period_s); -1 before one has."""
+        if len(self.latest) < len(self.channels):
+            return -1
+        return int(math.floor(min(self.latest.values()) / self.period_s + 0.5))
+
     def ready(self) -> bool:
         """Whether every channel has delivered the sample of the next step."""
-        needed = self.next_time - 0.5e-6
-        return len(self.latest) == len(self.channels) and all(
-            stamp >= needed for stamp in self.latest.values())
+        return self.newest_index() >= self.step_index
 
     def start(self) -> None:
         """Takes the received t = 0 messages into the context, starts the filters from them,
@@ -115,10 +135,27 @@ class ControllerProcess:
     def step(self) -> None:
         """Through the next sensor sample t_j (its updates) to just after it, where the command
         of a controller sample is published; then the controller's status (CONTROLLER_STATUS_
-        CHANNEL)."""
-        if any(stamp > self.next_time + 0.5 * self.period_s for stamp in self.latest.values()):
-            self.ahead_steps += 1
+        CHANNEL).
+
+        Late (the machine has already delivered a newer sample t_m on every channel) and with
+        skip_ahead, it skips to t_m instead: samples j..m-1 are not processed (`skipped`), as
+        if they had never come. The context jumps to just after t_(m-1)'s command publish
+        (SKIP_TO_AFTER_S; the Simulator initialised there without initialisation events, so
+        that the loggers log nothing and the publisher repeats nothing), so no event of the
+        skipped samples fires (no filter update and no solve for them; the controller's few
+        continuous states, the spool predictor and the load observer, are not integrated over
+        the gap), and the step takes t_m's messages, which the subscribers hold. A command
+        always carries its own sample's stamp, so the valve driver ages it on the machine's
+        clock. The first step (t = 0) never skips."""
+        newest = self.newest_index()
+        if self.skip_ahead and self.step_index > 0 and newest > self.step_index:
+            self.skipped.extend(range(self.step_index, newest))
+            self.context.SetTime((newest - 1) * self.period_s + SKIP_TO_AFTER_S)
+            self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
+            self.step_index = newest
+        start = time.time()
         self.simulator.AdvanceTo(self.next_time + COMMAND_PUBLISH_OFFSET_S)
+        self.step_walls.append((self.step_index, start, time.time()))
         status = signal_t()
         status.utime, status.sequence = to_utime(self.next_time), self.step_index + 1
         status.value, status.size = [self.next_time], 1
@@ -168,11 +205,19 @@ def write_controller_outputs(process: ControllerProcess, out: Path, status: str)
               "last_step_time_s": process.next_time - process.period_s,
               "sensor_messages_received": process.received,
               "heartbeats_received": process.heartbeats,
-              "steps_with_machine_ahead": process.ahead_steps}
+              "samples_skipped": len(process.skipped),
+              "first_skipped_s": (process.skipped[0] * process.period_s
+                                  if process.skipped else None)}
     if log is not None and log.records:
         wall_ms = log.array("wall_ms")
         report |= {"solves": len(log.records), "solve_ms_median": float(np.median(wall_ms)),
                    "solve_ms_max": float(np.max(wall_ms))}
+    np.savez_compressed(
+        out / CONTROLLER_TIMING, period_s=process.period_s,
+        skipped=np.array(process.skipped, dtype=int),
+        step_walls=np.array(process.step_walls, dtype=float).reshape(-1, 3),
+        **{f"{ARRIVAL_PREFIX}{channel}": np.array(rows, dtype=float).reshape(-1, 2)
+           for channel, rows in process.arrivals.items()})
     (out / CONTROLLER_REPORT).write_text(json.dumps(report, indent=2) + "\n")
 
 

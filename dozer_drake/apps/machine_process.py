@@ -3,11 +3,12 @@
 It builds the machine process's diagram (`bus.processes.build_machine_process`), sets the
 scenario's initial state and publishes the sensors at t = 0; it then waits (publishing them
 again every sensor period) for the controller's first command, starts its clock, and runs
-paced at real time (Simulator.set_target_realtime_rate(1)), publishing the sensors at their
-rate and feeding the commands it receives to its valve driver; a heartbeat thread tells the
+paced at real time or at --realtime-rate R (`advance_paced`: behind its target it says so and
+reports the rate it reached), publishing the sensors at their rate and feeding the commands it
+receives to its valve driver; a heartbeat thread tells the
 controller it is alive when its simulation runs slower than real time. At the end it writes the
 outputs of `dozer-drake run` (metrics.json, the figures, the time series) and bus.json (the
-messages it received and their ages).
+messages it received and their ages, the rate it reached) and the raw timings of `bus.timing`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import threading
 import time
 from pathlib import Path
@@ -31,7 +33,7 @@ from dozer_drake.bus.channels import (
     DEFAULT_URL,
     HEARTBEAT_CHANNEL,
 )
-from dozer_drake.bus.codec import from_utime
+from dozer_drake.bus.codec import from_utime, to_utime
 from dozer_drake.bus.dozer_lcm import signal_t, valve_command_t
 from dozer_drake.bus.processes import (
     build_machine_process,
@@ -40,6 +42,7 @@ from dozer_drake.bus.processes import (
     publishers,
     sample_period_s,
 )
+from dozer_drake.bus.timing import MACHINE_TIMING, realtime_summary
 from dozer_drake.errors import UsageError
 from dozer_drake.scenario import Scenario
 from dozer_drake.simulation import SimulationResult
@@ -88,11 +91,20 @@ class MachineProcess:
         self.diagram = build_machine_process(scenario, lcm)
         self.simulator = Simulator(self.diagram)
         ApplySimulatorConfig(scenario.simulator, self.simulator)
+        self.realtime_rate = realtime_rate
         if realtime_rate is not None:
             self.simulator.set_target_realtime_rate(realtime_rate)
         self.context = self.simulator.get_mutable_context()
-        self.commands: list[tuple[float, int, float]] = []
-        """(machine time at arrival (s), sequence, sent time (s)) of each command received."""
+        self.commands: list[tuple[float, int, float, float]] = []
+        """(machine time at arrival (s), sequence, sent time (s), wall time at arrival
+        (time.time())) of each command received."""
+        self.sample_walls: list[tuple[int, float]] = []
+        """(utime, wall time (time.time())) after each `advance_to`: when the sensor samples
+        of that time had been published."""
+        self.pacing = {"paced": False, "slipped_s": 0.0, "late_samples": 0,
+                       "steps_before_reset": 0}
+        """What `advance_paced` measured of the real-time target (see bus.timing.
+        realtime_summary)."""
         self.lcm.Subscribe(COMMAND_CHANNEL, self._on_command)
         self.controller_stepped_s = -math.inf
         """The latest sensor sample the controller reported stepping through."""
@@ -110,7 +122,8 @@ class MachineProcess:
 
     def _on_command(self, data: bytes) -> None:
         message = valve_command_t.decode(data)
-        self.commands.append((self.context.get_time(), message.sequence, from_utime(message.utime)))
+        self.commands.append((self.context.get_time(), message.sequence,
+                              from_utime(message.utime), time.time()))
 
     def initialize(self) -> None:
         """The scenario's initial state; publishes the sensors at t = 0."""
@@ -133,6 +146,18 @@ class MachineProcess:
 
     def advance_to(self, t: float) -> None:
         self.simulator.AdvanceTo(t)
+        self.sample_walls.append((to_utime(self.context.get_time()), time.time()))
+
+    def restart_pacing(self) -> None:
+        """Makes the current instant the origin of the real-time pacing (Simulator.
+        ResetStatistics, which also zeroes the integrator's step count: kept here), so that
+        the simulation does not race to make up time it lost."""
+        self.pacing["steps_before_reset"] += self.simulator.get_integrator().get_num_steps_taken()
+        self.simulator.ResetStatistics()
+
+    def num_steps(self) -> int:
+        return (self.pacing["steps_before_reset"]
+                + self.simulator.get_integrator().get_num_steps_taken())
 
     def result(self) -> SimulationResult:
         logs = collect_logs(self.diagram, self.context)
@@ -140,8 +165,7 @@ class MachineProcess:
         source = find_system(self.diagram, "machine/body_motion")
         final_ground = (source.heights(source.GetMyContextFromRoot(self.context))
                         if isinstance(source, TerrainBodyMotion) else None)
-        return SimulationResult(self.scenario, logs, wall,
-                                self.simulator.get_integrator().get_num_steps_taken(),
+        return SimulationResult(self.scenario, logs, wall, self.num_steps(),
                                 final_ground_m=final_ground)
 
     def bus_report(self) -> dict:
@@ -149,7 +173,7 @@ class MachineProcess:
         the command's stamp), which includes the controller's own computation."""
         report = {"commands_received": len(self.commands)}
         if self.commands:
-            arrivals, sequences, sent = (np.array(column) for column in zip(*self.commands))
+            arrivals, sequences, sent, _ = (np.array(column) for column in zip(*self.commands))
             running = arrivals > 0  # the first command arrives before the clock starts
             age_ms = 1e3 * (arrivals - sent)[running]
             wall = time.perf_counter() - self._wall_start if self._wall_start else 0.0
@@ -160,17 +184,31 @@ class MachineProcess:
                                        if age_ms.size else None),
                 "command_age_ms_max": float(np.max(age_ms)) if age_ms.size else None,
                 "command_sequence_gaps": int(np.sum(np.diff(sequences) > 1)),
+                "commands_after_latch": int(np.sum(
+                    age_ms >= 1e3 * self.scenario.delays.valve_dead_time_s - 1e-6)),
                 "last_command_sent_s": float(sent[-1]),
                 "last_command_arrival_s": float(arrivals[-1]),
             }
+        if self.pacing["paced"] and len(self.sample_walls) >= 2:
+            sim, walls = np.array(self.sample_walls).T
+            report["realtime"] = realtime_summary(1e-6 * sim, walls, self.realtime_rate,
+                                                  self.pacing["slipped_s"],
+                                                  self.pacing["late_samples"])
         return report
+
+    def write_timing(self, out: Path) -> Path:
+        """The raw timings (`bus.timing.MACHINE_TIMING`): sample_walls and commands."""
+        path = out / MACHINE_TIMING
+        np.savez_compressed(path, sample_walls=np.array(self.sample_walls).reshape(-1, 2),
+                            commands=np.array(self.commands, dtype=float).reshape(-1, 4))
+        return path
 
 
 def wait_for_command(process: MachineProcess, wait_s: float) -> None:
     """Publishes the t = 0 sensors every sensor period until a first command arrives."""
     period_ms = max(1, int(1e3 * sample_period_s(process.scenario)))
     deadline = time.monotonic() + wait_s
-    while not any(sequence >= 1 for _, sequence, _ in process.commands):
+    while not any(command[1] >= 1 for command in process.commands):
         if time.monotonic() > deadline:
             raise TimeoutError(f"no command on {COMMAND_CHANNEL} within {wait_s:g} s: is "
                                f"`dozer-drake controller` running on the same LCM URL?")
@@ -239,16 +277,62 @@ def advance_in_sync(process: MachineProcess, timeout_s: float) -> bool:
     return True
 
 
+LATE_TOLERANCE_S = 1e-3
+"""How far (wall time) behind its schedule a sample may be published before the machine counts
+itself behind its real-time target."""
+
+
+def advance_paced(process: MachineProcess, quiet: bool = False) -> None:
+    """Advances to scenario.duration_s sample by sample, paced at process.realtime_rate
+    (Drake's pacing: it sleeps when ahead). A sample published later than its schedule (by
+    more than LATE_TOLERANCE_S) means the machine cannot keep its target: it says so on
+    stderr (once), counts the sample and the wall time lost (`MachineProcess.pacing`) and
+    restarts its pacing from there. It never catches up: its clock never runs faster than
+    the target rate, so that a latency of the controller in wall time is at most rate times
+    that much machine time, the time the pilot stage's dead time is counted in."""
+    scenario, rate = process.scenario, process.realtime_rate
+    period = sample_period_s(scenario)
+    process.restart_pacing()
+    process.pacing["paced"] = True
+    origin_wall, origin_sim = time.perf_counter(), process.context.get_time()
+    steps = int(math.ceil(scenario.duration_s / period - 1e-9))
+    for j in range(1, steps + 1):
+        t_j = min(j * period, scenario.duration_s)
+        process.advance_to(t_j)
+        lag = (time.perf_counter() - origin_wall) - (t_j - origin_sim) / rate
+        if lag <= LATE_TOLERANCE_S:
+            continue
+        if process.pacing["late_samples"] == 0 and not quiet:
+            print(f"machine: behind its {rate:g}x real-time target at t = {t_j:.3f} s (by "
+                  f"{1e3 * lag:.0f} ms): it runs on slower than that, without catching up "
+                  f"(bus_machine.json: realtime)", file=sys.stderr, flush=True)
+        process.pacing["slipped_s"] += lag
+        process.pacing["late_samples"] += 1
+        process.restart_pacing()
+        origin_wall, origin_sim = time.perf_counter(), t_j
+
+
+def realtime_line(realtime: dict) -> str:
+    """One line on how the machine kept its real-time target."""
+    line = (f"machine: real-time rate reached {realtime['rate_reached']:.3g}x (target "
+            f"{realtime['target_rate']:g}x, slowest second {realtime['rate_worst_1s']:.3g}x)")
+    if realtime["kept_target"]:
+        return line
+    return (f"{line}: behind the target at {realtime['samples_behind']} samples, "
+            f"{realtime['slipped_s']:.2f} s of wall time lost")
+
+
 def run_machine(scenario: Scenario, url: str = DEFAULT_URL, out_dir: str | Path | None = None,
-                wait_s: float = 60.0, quiet: bool = False, sync: bool = False) -> Path:
+                wait_s: float = 60.0, quiet: bool = False, sync: bool = False,
+                realtime_rate: float = 1.0) -> Path:
     """Runs the machine process to scenario.duration_s and writes its outputs into out_dir
-    (default out/<scenario name>); returns the folder. With sync, `advance_in_sync` (its
-    timeout wait_s)."""
+    (default out/<scenario name>); returns the folder. Free-running, `advance_paced` at
+    realtime_rate; with sync, `advance_in_sync` (its timeout wait_s)."""
     from dozer_drake.analysis import metrics, plotting
     from dozer_drake.analysis.outputs import write_run_outputs
 
     out = Path(out_dir) if out_dir is not None else Path("out") / scenario.name
-    process = MachineProcess(scenario, DrakeLcm(url), realtime_rate=1.0)
+    process = MachineProcess(scenario, DrakeLcm(url), realtime_rate=realtime_rate)
     since_wall = time.time()
     process.initialize()
     if not quiet:
@@ -257,11 +341,12 @@ def run_machine(scenario: Scenario, url: str = DEFAULT_URL, out_dir: str | Path 
         wait_for_command(process, wait_s)
         process.start()
         if not quiet:
-            print(f"machine: running {scenario.duration_s:g} s at real time", flush=True)
+            print(f"machine: running {scenario.duration_s:g} s at "
+                  f"{realtime_rate:g}x real time", flush=True)
         if sync:
             in_sync = advance_in_sync(process, wait_s)
         else:
-            process.advance_to(scenario.duration_s)
+            advance_paced(process, quiet)
     result = process.result()
     bus = process.bus_report() | {"synchronous": sync}
     if sync:
@@ -270,9 +355,15 @@ def run_machine(scenario: Scenario, url: str = DEFAULT_URL, out_dir: str | Path 
         controller = merge_controller_outputs(result, out, since_wall)
         bus["controller"] = controller if controller is not None else "no controller report"
     run_metrics = metrics.compute_metrics(result)
+    if "realtime" in bus:
+        run_metrics["realtime"] = bus["realtime"]
     files = list(write_run_outputs(result, out, run_metrics).values())
     files += plotting.plot_run(result, out)
     (out / "bus_machine.json").write_text(json.dumps(bus, indent=2) + "\n")
+    process.write_timing(out)
+    if "realtime" in bus:
+        print(realtime_line(bus["realtime"]), file=sys.stdout if bus["realtime"]["kept_target"]
+              else sys.stderr, flush=True)
     if not quiet:
         print("\n".join(metrics.summary_lines(run_metrics)))
         print(f"machine: outputs in {out}/ (bus: {bus})", flush=True)
@@ -284,7 +375,8 @@ def _run(args: argparse.Namespace) -> int:
 
     scenario = load_process_scenario(args)
     try:
-        run_machine(scenario, args.lcm_url, args.out, args.wait_s, args.quiet, args.sync)
+        run_machine(scenario, args.lcm_url, args.out, args.wait_s, args.quiet, args.sync,
+                    args.realtime_rate)
     except TimeoutError as error:
         raise UsageError(error) from error
     return 0
@@ -305,4 +397,19 @@ def add_subcommand(subparsers) -> None:
                              "sensor sample until the controller has stepped through it (for a "
                              "computer too busy to run both processes at real time); without "
                              "its report for --wait-s, run on free")
+    parser.add_argument("--realtime-rate", type=realtime_rate, default=1.0, metavar="R",
+                        help="pace the simulation at R times real time (default 1; 0.5 gives "
+                             "a busy computer twice the wall time per sample); behind it, the "
+                             "machine says so and reports the rate it reached")
     parser.set_defaults(func=_run)
+
+
+def realtime_rate(text: str) -> float:
+    """--realtime-rate: a rate in (0, 10]."""
+    try:
+        rate = float(text)
+    except ValueError:
+        rate = math.nan
+    if not 0 < rate <= 10:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid: accepted a rate in (0, 10]")
+    return rate

@@ -33,9 +33,14 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
-def load_process_scenario(args: argparse.Namespace) -> Scenario:
+def load_scenario_and_sets(scenario: str, sets) -> Scenario:
+    """The scenario (a shipped name or a file) with its --set PATH=VALUE overrides."""
     try:
-        overrides = dict(parse_assignment(text) for text in args.set)
-        return load_scenario(args.scenario, overrides=overrides)
+        overrides = dict(parse_assignment(text) for text in sets)
+        return load_scenario(scenario, overrides=overrides)
     except (ValueError, FileNotFoundError) as error:
         raise UsageError(error) from error
+
+
+def load_process_scenario(args: argparse.Namespace) -> Scenario:
+    return load_scenario_and_sets(args.scenario, args.set)

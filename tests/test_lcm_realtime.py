@@ -1,0 +1,140 @@
+"""The two processes in real time: a late controller skips to the newest sensor sample rather
+than queueing (on memq://, with a fake clock for the arrivals and the steps' durations), its
+commands keep their own samples' stamps, and what the runs measure of the bus (`bus.timing`)
+is summarised as defined: rates, one-way latencies, commands after the pilot stage's latch,
+the real-time rate the machine reached."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.lcm import DrakeLcm
+
+from dozer_drake.apps.controller_process import (
+    CONTROLLER_REPORT,
+    ControllerProcess,
+    write_controller_outputs,
+)
+from dozer_drake.bus import timing
+from dozer_drake.bus.channels import COMMAND_CHANNEL
+from dozer_drake.bus.codec import from_utime, to_utime
+from dozer_drake.bus.dozer_lcm import signal_t, valve_command_t
+from dozer_drake.loading import load_scenario
+
+PERIOD_MS, SAMPLES = 10, 14
+"""The sensors' period (plant_stationary: 10 ms) and the samples each fake run offers."""
+
+
+def _run_on_a_fake_clock(step_ms, tmp_path):
+    """A controller process (the test law, on memq://) fed sample j at j * PERIOD_MS of a fake
+    clock; step k costs step_ms(k) of it. Before each step the samples arrived by then are
+    published, and an idle controller waits (the clock moves on) for the next one. Returns the
+    process, the samples it stepped through and the stamps (ms) of the commands it sent."""
+    scenario = load_scenario("plant_stationary", overrides={"duration_s": 0.2})
+    assert round(1e3 * scenario.sensors.sample_period_s) == PERIOD_MS
+    lcm = DrakeLcm("memq://")
+    process = ControllerProcess(scenario, lcm)
+    commands = []
+    lcm.Subscribe(COMMAND_CHANNEL, lambda data: commands.append(
+        round(1e3 * from_utime(valve_command_t.decode(data).utime))))
+    published = 0
+
+    def arrive_until(now_ms):
+        nonlocal published
+        while published < SAMPLES and published * PERIOD_MS <= now_ms:
+            for channel in process.channels:
+                message = signal_t()
+                message.utime = to_utime(1e-3 * published * PERIOD_MS)
+                message.sequence, message.value, message.size = published + 1, [0.1, 0.0], 2
+                lcm.Publish(channel, message.encode())
+            published += 1
+        lcm.HandleSubscriptions(0)
+
+    now, stepped, k = 0, [], 0
+    arrive_until(now)
+    process.start()
+    while True:
+        if not process.ready():
+            if published == SAMPLES:
+                break
+            now = published * PERIOD_MS  # idle until the next sample arrives
+            arrive_until(now)
+            continue
+        process.step()
+        stepped.append(process.step_index - 1)
+        now += step_ms(k)
+        k += 1
+        arrive_until(now)
+    lcm.HandleSubscriptions(0)
+    write_controller_outputs(process, tmp_path, "done")
+    return process, stepped, commands
+
+
+@pytest.mark.parametrize("step_ms, skipped", [
+    # Each step 15 ms against a sample every 10: at 30 ms samples 2 and 3 are in, so 2 is
+    # skipped; at 60 ms 5 (6 in), at 90 ms 8: every third sample from 2 on.
+    (lambda k: 15, [2, 5, 8, 11]),
+    # A long step (sample 1's, 35 ms: a slow solve) ending at 45 ms, when samples 2-4 are in:
+    # 2 and 3 skipped; fast steps after it keep up (they wait for each sample).
+    (lambda k: 35 if k == 1 else 5, [2, 3]),
+    # Fast steps: never late, every sample in turn.
+    (lambda k: 4, [])])
+def test_a_late_controller_skips_to_the_newest_sample_and_keeps_its_stamps(step_ms, skipped,
+                                                                           tmp_path):
+    process, stepped, commands = _run_on_a_fake_clock(step_ms, tmp_path)
+    assert process.skipped == skipped
+    assert stepped == [j for j in range(SAMPLES) if j not in skipped]
+    # A command per sample time Ts = 40 ms that was stepped through, stamped with that sample;
+    # a skipped one's is never sent (the driver ages the one before on the machine's clock).
+    ts_ms = round(1e3 * process.scenario.nmpc.timing.sample_time_s)
+    assert commands == [j * PERIOD_MS for j in stepped if (j * PERIOD_MS) % ts_ms == 0]
+    report = json.loads((tmp_path / CONTROLLER_REPORT).read_text())
+    assert report["samples_skipped"] == len(skipped)
+    with np.load(tmp_path / timing.CONTROLLER_TIMING) as saved:
+        np.testing.assert_array_equal(saved["skipped"], skipped)
+        np.testing.assert_array_equal(saved["step_walls"][:, 0], stepped)
+
+
+def test_the_bus_summary_joins_the_two_processes_timings(tmp_path):
+    """Hand-made timings: two sensor samples and two commands, each latency chosen."""
+    period_s = 0.01
+    # The machine published samples 0 (t = 0) and 4 (t = 0.04) at walls 100.000 and 100.040;
+    # the commands of those samples arrived at machine times 0.0 (before its clock ran: not
+    # counted) and 0.065 (age 25 ms), at walls 100.003 and 100.070.
+    np.savez(tmp_path / timing.MACHINE_TIMING,
+             sample_walls=[[0, 100.000], [40_000, 100.040]],
+             commands=[[0.0, 1, 0.0, 100.003], [0.065, 2, 0.04, 100.070]])
+    # The controller got them at 100.001 (twice: the t = 0 sample repeated) and 100.0425, and
+    # ended its steps (commands published) at 100.002 and 100.060.
+    np.savez(tmp_path / timing.CONTROLLER_TIMING, period_s=period_s, skipped=[1, 2, 3],
+             step_walls=[[0, 100.0005, 100.002], [4, 100.043, 100.060]],
+             **{f"{timing.ARRIVAL_PREFIX}DOZER_JOINT": [[0, 100.001], [0, 100.001],
+                                                          [40_000, 100.0425]]})
+    summary = timing.bus_summary(tmp_path, dead_time_s=0.02)
+    joint = summary["channels"]["DOZER_JOINT"]
+    assert joint["messages"] == 3
+    assert joint["one_way"]["count"] == 1  # the t = 0 sample arrived before the clock ran
+    assert joint["one_way"]["median_ms"] == pytest.approx(2.5)
+    command = summary["channels"][COMMAND_CHANNEL]
+    assert command["one_way"]["count"] == 1
+    assert command["one_way"]["median_ms"] == pytest.approx(10.0)  # 100.070 - 100.060
+    assert summary["loop_latency_wall"]["median_ms"] == pytest.approx(30.0)  # - 100.040
+    assert summary["command_age_machine"]["max_ms"] == pytest.approx(25.0)
+    assert summary["commands_after_latch"] == 1  # 25 ms >= the 20 ms dead time
+    assert summary["samples_skipped"] == 3 and summary["steps"] == 2
+
+
+def test_the_realtime_summary_reports_the_rate_reached_and_the_slowest_second():
+    # 2 s simulated: the first second in 2 s of wall time (0.5x), the second in 1 s (1x).
+    sim = np.linspace(0.0, 2.0, 201)
+    wall = np.where(sim <= 1.0, 2.0 * sim, 2.0 + (sim - 1.0))
+    summary = timing.realtime_summary(sim, wall, target_rate=1.0, slipped_s=1.0,
+                                      late_samples=100)
+    assert summary["rate_reached"] == pytest.approx(2.0 / 3.0)
+    assert summary["rate_worst_1s"] == pytest.approx(0.5)
+    assert not summary["kept_target"] and summary["samples_behind"] == 100
+    kept = timing.realtime_summary(sim, sim / 0.5, target_rate=0.5, slipped_s=0.0,
+                                   late_samples=0)
+    assert kept["kept_target"] and kept["rate_reached"] == pytest.approx(0.5)
