@@ -100,16 +100,19 @@ def test_a_late_controller_skips_to_the_newest_sample_and_keeps_its_stamps(step_
 def test_the_bus_summary_joins_the_two_processes_timings(tmp_path):
     """Hand-made timings: two sensor samples and two commands, each latency chosen."""
     period_s = 0.01
-    # The machine published samples 0 (t = 0) and 4 (t = 0.04) at walls 100.000 and 100.040;
+    # The machine published samples 0 (t = 0) and 4 (t = 0.04) at walls 100.000 and 100.040
+    # (the advances that did it ended 0.5 ms later; before it, one to 1 us short of 0.04);
     # the commands of those samples arrived at machine times 0.0 (before its clock ran: not
     # counted) and 0.065 (age 25 ms), at walls 100.003 and 100.070.
     np.savez(tmp_path / timing.MACHINE_TIMING,
-             sample_walls=[[0, 100.000], [40_000, 100.040]],
+             sample_walls=[[0, 100.000, 100.0005], [39_999, 100.030, 100.039],
+                           [40_000, 100.040, 100.0405]],
              commands=[[0.0, 1, 0.0, 100.003], [0.065, 2, 0.04, 100.070]])
     # The controller got them at 100.001 (twice: the t = 0 sample repeated) and 100.0425, and
-    # ended its steps (commands published) at 100.002 and 100.060.
+    # published the commands at 100.002 and 100.060.
     np.savez(tmp_path / timing.CONTROLLER_TIMING, period_s=period_s, skipped=[1, 2, 3],
-             step_walls=[[0, 100.0005, 100.002], [4, 100.043, 100.060]],
+             step_walls=[[0, 100.0005, 100.0021], [4, 100.043, 100.0601]],
+             command_walls=[[0, 100.002], [40_000, 100.060]],
              **{f"{timing.ARRIVAL_PREFIX}DOZER_JOINT": [[0, 100.001], [0, 100.001],
                                                           [40_000, 100.0425]]})
     summary = timing.bus_summary(tmp_path, dead_time_s=0.02)
@@ -124,6 +127,7 @@ def test_the_bus_summary_joins_the_two_processes_timings(tmp_path):
     assert summary["command_age_machine"]["max_ms"] == pytest.approx(25.0)
     assert summary["commands_after_latch"] == 1  # 25 ms >= the 20 ms dead time
     assert summary["samples_skipped"] == 3 and summary["steps"] == 2
+    assert summary["publish_advance_wall"]["max_ms"] == pytest.approx(0.5)
 
 
 def test_the_realtime_summary_reports_the_rate_reached_and_the_slowest_second():

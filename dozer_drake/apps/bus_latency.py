@@ -6,7 +6,8 @@ A pong process (this module with --pong) echoes every `signal_t` it gets on LATE
 on LATENCY_PONG; this process sends `count` of them per message size at `rate` and measures
 each round trip with time.perf_counter (one clock: the sender's). Half the round trip is the
 one-way latency of a message of that size (publish, the kernel's loopback, the subscriber's
-decode), without any simulation. Then a burst: as many as it can send in one second, and how
+decode), without any simulation; both ends keep every message (`bus.channels.QueuedLcm`,
+as the controller process does). Then a burst: as many as it can send in one second, and how
 many came back. Prints one JSON object.
 """
 
@@ -19,16 +20,14 @@ import sys
 import time
 
 import numpy as np
-from pydrake.lcm import DrakeLcm
-
-from dozer_drake.bus.channels import DEFAULT_URL
+from dozer_drake.bus.channels import DEFAULT_URL, process_lcm
 from dozer_drake.bus.dozer_lcm import signal_t
 
 LATENCY_PING, LATENCY_PONG = "DOZER_LATENCY_PING", "DOZER_LATENCY_PONG"
 
 
 def _pong(url: str, seconds: float) -> None:
-    lcm = DrakeLcm(url)
+    lcm = process_lcm(url)
     lcm.Subscribe(LATENCY_PING, lambda data: lcm.Publish(LATENCY_PONG, data))
     print("ready", flush=True)
     end = time.monotonic() + seconds
@@ -50,7 +49,7 @@ def measure(url: str, count: int, rate_hz: float, sizes: list[int]) -> dict:
                             stdout=subprocess.PIPE, text=True)
     try:
         assert pong.stdout.readline().strip() == "ready"
-        lcm = DrakeLcm(url)
+        lcm = process_lcm(url)
         back: dict[int, float] = {}
         lcm.Subscribe(LATENCY_PONG, lambda data: back.setdefault(
             signal_t.decode(data).sequence, time.perf_counter()))

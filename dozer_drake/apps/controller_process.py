@@ -28,9 +28,15 @@ from pydrake.systems.analysis import ApplySimulatorConfig, InitializeParams, Sim
 from dozer_drake.build.controller import set_controller_initial_state
 from dozer_drake.build.diagram import SOLVE_LOG
 from dozer_drake.build.lookup import find_system
-from dozer_drake.bus.channels import CONTROLLER_STATUS_CHANNEL, DEFAULT_URL, HEARTBEAT_CHANNEL
+from dozer_drake.bus.channels import (
+    COMMAND_CHANNEL,
+    CONTROLLER_STATUS_CHANNEL,
+    DEFAULT_URL,
+    HEARTBEAT_CHANNEL,
+    process_lcm,
+)
 from dozer_drake.bus.codec import from_utime, to_utime
-from dozer_drake.bus.dozer_lcm import signal_t
+from dozer_drake.bus.dozer_lcm import signal_t, valve_command_t
 from dozer_drake.bus.timing import ARRIVAL_PREFIX, CONTROLLER_TIMING
 from dozer_drake.bus.processes import (
     COMMAND_PUBLISH_OFFSET_S,
@@ -63,18 +69,25 @@ class LostPeer(RuntimeError):
 
 class ControllerProcess:
     """The controller process's diagram in a Simulator, stepped on the machine's sensor stamps
-    by `run_controller` (or by a test, beside a `MachineProcess` on one memq:// LCM)."""
+    by `run_controller` (or by a test, beside a `MachineProcess` on one memq:// LCM).
+
+    The diagram has an LCM of its own (memq://): the process keeps the bus's sensor messages
+    by sample and hands the diagram's subscribers exactly those of the sample it steps
+    through (a subscriber on the bus would hold whichever arrived last, a newer sample's when
+    it arrives during a step), and forwards the diagram's commands to the bus."""
 
     def __init__(self, scenario: Scenario, lcm: DrakeLcm):
         self.scenario, self.lcm = scenario, lcm
-        self.diagram = build_controller_process(scenario, lcm)
+        self._diagram_lcm = DrakeLcm("memq://")
+        self.diagram = build_controller_process(scenario, self._diagram_lcm)
+        self._diagram_lcm.Subscribe(COMMAND_CHANNEL, self._forward_command)
+        self.command_walls: list[tuple[int, float]] = []
+        """(utime, wall time (time.time()) of its publish on the bus) of each command."""
         self.simulator = Simulator(self.diagram)
         ApplySimulatorConfig(scenario.simulator, self.simulator)
         self.context = self.simulator.get_mutable_context()
         self.period_s = sample_period_s(scenario)
         self.step_index = 0
-        self.latest: dict[str, float] = {}
-        """The newest stamp (s) received on each channel read."""
         self.received = 0
         self.last_arrival = time.monotonic()
         self.skip_ahead = True
@@ -89,11 +102,18 @@ class ControllerProcess:
         """Per channel read, (utime, wall time of arrival (time.time())) of each message."""
         self.channels = list(controller_channels(find_system(self.diagram, "controller"))
                               .values())
+        self.samples: dict[str, dict[int, bytes]] = {channel: {} for channel in self.channels}
+        """Per channel read, the messages received and not yet stepped through, by sample
+        index (the first of each)."""
         for channel in self.channels:
             self.lcm.Subscribe(channel, lambda data, channel=channel: self._on_signal(channel,
                                                                                      data))
         self.lcm.Subscribe(HEARTBEAT_CHANNEL, self._on_heartbeat)
         self.heartbeats = 0
+
+    def _forward_command(self, data: bytes) -> None:
+        self.command_walls.append((valve_command_t.decode(data).utime, time.time()))
+        self.lcm.Publish(COMMAND_CHANNEL, data)
 
     def _on_heartbeat(self, data: bytes) -> None:
         self.heartbeats += 1
@@ -102,7 +122,9 @@ class ControllerProcess:
     def _on_signal(self, channel: str, data: bytes) -> None:
         utime = signal_t.decode(data).utime
         self.arrivals.setdefault(channel, []).append((utime, time.time()))
-        self.latest[channel] = max(self.latest.get(channel, -math.inf), from_utime(utime))
+        index = int(math.floor(from_utime(utime) / self.period_s + 0.5))
+        if index >= self.step_index:
+            self.samples[channel].setdefault(index, data)
         self.received += 1
         self.last_arrival = time.monotonic()
 
@@ -114,9 +136,17 @@ class ControllerProcess:
     def newest_index(self) -> int:
         """The newest sensor sample every channel read has delivered (its index: t = index *
         period_s); -1 before one has."""
-        if len(self.latest) < len(self.channels):
-            return -1
-        return int(math.floor(min(self.latest.values()) / self.period_s + 0.5))
+        complete = set.intersection(*(set(messages) for messages in self.samples.values()))
+        return max(complete, default=-1)
+
+    def _deliver(self, index: int) -> None:
+        """The messages of sample `index` into the diagram's subscribers (taken into the
+        context at the next step's start), and older ones forgotten."""
+        for channel, messages in self.samples.items():
+            self._diagram_lcm.Publish(channel, messages[index])
+            for old in [k for k in messages if k < index]:
+                del messages[old]
+        self._diagram_lcm.HandleSubscriptions(0)
 
     def ready(self) -> bool:
         """Whether every channel has delivered the sample of the next step."""
@@ -125,6 +155,7 @@ class ControllerProcess:
     def start(self) -> None:
         """Takes the received t = 0 messages into the context, starts the filters from them,
         and the logs from t = 0 (the second Initialize)."""
+        self._deliver(0)
         self.simulator.Initialize()
         controller = find_system(self.diagram, "controller")
         set_controller_initial_state(controller,
@@ -144,7 +175,7 @@ class ControllerProcess:
         that the loggers log nothing and the publisher repeats nothing), so no event of the
         skipped samples fires (no filter update and no solve for them; the controller's few
         continuous states, the spool predictor and the load observer, are not integrated over
-        the gap), and the step takes t_m's messages, which the subscribers hold. A command
+        the gap), and the step hands the subscribers t_m's messages. A command
         always carries its own sample's stamp, so the valve driver ages it on the machine's
         clock. The first step (t = 0) never skips."""
         newest = self.newest_index()
@@ -154,7 +185,9 @@ class ControllerProcess:
             self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
             self.step_index = newest
         start = time.time()
+        self._deliver(self.step_index)
         self.simulator.AdvanceTo(self.next_time + COMMAND_PUBLISH_OFFSET_S)
+        self._diagram_lcm.HandleSubscriptions(0)  # its command, if it sent one, to the bus
         self.step_walls.append((self.step_index, start, time.time()))
         status = signal_t()
         status.utime, status.sequence = to_utime(self.next_time), self.step_index + 1
@@ -216,6 +249,7 @@ def write_controller_outputs(process: ControllerProcess, out: Path, status: str)
         out / CONTROLLER_TIMING, period_s=process.period_s,
         skipped=np.array(process.skipped, dtype=int),
         step_walls=np.array(process.step_walls, dtype=float).reshape(-1, 3),
+        command_walls=np.array(process.command_walls, dtype=float).reshape(-1, 2),
         **{f"{ARRIVAL_PREFIX}{channel}": np.array(rows, dtype=float).reshape(-1, 2)
            for channel, rows in process.arrivals.items()})
     (out / CONTROLLER_REPORT).write_text(json.dumps(report, indent=2) + "\n")
@@ -229,7 +263,7 @@ def run_controller(scenario: Scenario, url: str = DEFAULT_URL,
     out = Path(out_dir) if out_dir is not None else Path("out") / scenario.name
     timeout = (2.0 * scenario.nmpc.timing.sample_time_s if peer_timeout_s is None
                else peer_timeout_s)
-    process = ControllerProcess(scenario, DrakeLcm(url))
+    process = ControllerProcess(scenario, process_lcm(url))
     if not quiet:
         print(f"controller: {scenario.name} on {url}: waiting for the machine", flush=True)
     try:

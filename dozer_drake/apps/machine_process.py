@@ -92,17 +92,16 @@ class MachineProcess:
         self.simulator = Simulator(self.diagram)
         ApplySimulatorConfig(scenario.simulator, self.simulator)
         self.realtime_rate = realtime_rate
-        if realtime_rate is not None:
-            self.simulator.set_target_realtime_rate(realtime_rate)
+        """The target rate of `advance_paced` (None: as fast as it goes)."""
         self.context = self.simulator.get_mutable_context()
         self.commands: list[tuple[float, int, float, float]] = []
         """(machine time at arrival (s), sequence, sent time (s), wall time at arrival
         (time.time())) of each command received."""
-        self.sample_walls: list[tuple[int, float]] = []
-        """(utime, wall time (time.time())) after each `advance_to`: when the sensor samples
-        of that time had been published."""
-        self.pacing = {"paced": False, "slipped_s": 0.0, "late_samples": 0,
-                       "steps_before_reset": 0}
+        self.sample_walls: list[tuple[int, float, float]] = []
+        """(utime, wall times (time.time()) at the start and the end of the `advance_to` that
+        reached it) per sample: `advance_paced` ends each sample with a 1 us advance that
+        publishes it, so its start is when the sample went out, to within that advance."""
+        self.pacing = {"paced": False, "slipped_s": 0.0, "late_samples": 0}
         """What `advance_paced` measured of the real-time target (see bus.timing.
         realtime_summary)."""
         self.lcm.Subscribe(COMMAND_CHANNEL, self._on_command)
@@ -145,19 +144,18 @@ class MachineProcess:
         self._wall_start = time.perf_counter()
 
     def advance_to(self, t: float) -> None:
+        """Simulates to t (its publishes included), noting the wall times (`sample_walls`)."""
+        start = time.time()
         self.simulator.AdvanceTo(t)
-        self.sample_walls.append((to_utime(self.context.get_time()), time.time()))
+        self.sample_walls.append((to_utime(t), start, time.time()))
 
-    def restart_pacing(self) -> None:
-        """Makes the current instant the origin of the real-time pacing (Simulator.
-        ResetStatistics, which also zeroes the integrator's step count: kept here), so that
-        the simulation does not race to make up time it lost."""
-        self.pacing["steps_before_reset"] += self.simulator.get_integrator().get_num_steps_taken()
-        self.simulator.ResetStatistics()
-
-    def num_steps(self) -> int:
-        return (self.pacing["steps_before_reset"]
-                + self.simulator.get_integrator().get_num_steps_taken())
+    def wait_until(self, perf_time: float) -> None:
+        """Handles LCM messages until time.perf_counter() reaches perf_time."""
+        while (left := perf_time - time.perf_counter()) > 0:
+            if left > 2e-3:
+                self.handle(left - 1e-3)
+            else:
+                time.sleep(left)
 
     def result(self) -> SimulationResult:
         logs = collect_logs(self.diagram, self.context)
@@ -165,7 +163,8 @@ class MachineProcess:
         source = find_system(self.diagram, "machine/body_motion")
         final_ground = (source.heights(source.GetMyContextFromRoot(self.context))
                         if isinstance(source, TerrainBodyMotion) else None)
-        return SimulationResult(self.scenario, logs, wall, self.num_steps(),
+        return SimulationResult(self.scenario, logs, wall,
+                                self.simulator.get_integrator().get_num_steps_taken(),
                                 final_ground_m=final_ground)
 
     def bus_report(self) -> dict:
@@ -190,7 +189,7 @@ class MachineProcess:
                 "last_command_arrival_s": float(arrivals[-1]),
             }
         if self.pacing["paced"] and len(self.sample_walls) >= 2:
-            sim, walls = np.array(self.sample_walls).T
+            sim, walls, _ = np.array(self.sample_walls).T
             report["realtime"] = realtime_summary(1e-6 * sim, walls, self.realtime_rate,
                                                   self.pacing["slipped_s"],
                                                   self.pacing["late_samples"])
@@ -199,7 +198,7 @@ class MachineProcess:
     def write_timing(self, out: Path) -> Path:
         """The raw timings (`bus.timing.MACHINE_TIMING`): sample_walls and commands."""
         path = out / MACHINE_TIMING
-        np.savez_compressed(path, sample_walls=np.array(self.sample_walls).reshape(-1, 2),
+        np.savez_compressed(path, sample_walls=np.array(self.sample_walls).reshape(-1, 3),
                             commands=np.array(self.commands, dtype=float).reshape(-1, 4))
         return path
 
@@ -278,38 +277,45 @@ def advance_in_sync(process: MachineProcess, timeout_s: float) -> bool:
 
 
 LATE_TOLERANCE_S = 1e-3
-"""How far (wall time) behind its schedule a sample may be published before the machine counts
+"""How far (wall time) behind its schedule a sample may be due before the machine counts
 itself behind its real-time target."""
+
+PUBLISH_STEP_S = 1e-6
+"""`advance_paced` simulates each sample interval to this short of the sample, waits for the
+sample's wall time, and then takes this last step, which publishes the sample on time."""
 
 
 def advance_paced(process: MachineProcess, quiet: bool = False) -> None:
-    """Advances to scenario.duration_s sample by sample, paced at process.realtime_rate
-    (Drake's pacing: it sleeps when ahead). A sample published later than its schedule (by
-    more than LATE_TOLERANCE_S) means the machine cannot keep its target: it says so on
-    stderr (once), counts the sample and the wall time lost (`MachineProcess.pacing`) and
-    restarts its pacing from there. It never catches up: its clock never runs faster than
-    the target rate, so that a latency of the controller in wall time is at most rate times
-    that much machine time, the time the pilot stage's dead time is counted in."""
+    """Advances to scenario.duration_s at process.realtime_rate, sample by sample: it
+    simulates each sensor period as early as it may (to PUBLISH_STEP_S before the sample t_j),
+    then waits (handling LCM: the commands) until t_j's wall time on its schedule, and then
+    publishes the sample (the last PUBLISH_STEP_S). A sample due before the machine had
+    simulated its period means the machine cannot keep its target: it says so on stderr
+    (once), counts the sample and the wall time lost (`MachineProcess.pacing`) and moves its
+    schedule on by that much. It never catches up: its clock never runs faster than the
+    target rate, so that a latency of the controller in wall time is at most rate times that
+    much machine time, the time the pilot stage's dead time is counted in."""
     scenario, rate = process.scenario, process.realtime_rate
     period = sample_period_s(scenario)
-    process.restart_pacing()
     process.pacing["paced"] = True
     origin_wall, origin_sim = time.perf_counter(), process.context.get_time()
     steps = int(math.ceil(scenario.duration_s / period - 1e-9))
     for j in range(1, steps + 1):
         t_j = min(j * period, scenario.duration_s)
+        process.advance_to(t_j - PUBLISH_STEP_S)
+        due = origin_wall + (t_j - origin_sim) / rate
+        lag = time.perf_counter() - due
+        if lag > LATE_TOLERANCE_S:
+            if process.pacing["late_samples"] == 0 and not quiet:
+                print(f"machine: behind its {rate:g}x real-time target at t = {t_j:.3f} s (by "
+                      f"{1e3 * lag:.0f} ms): it runs on slower than that, without catching "
+                      f"up (bus_machine.json: realtime)", file=sys.stderr, flush=True)
+            process.pacing["slipped_s"] += lag
+            process.pacing["late_samples"] += 1
+            origin_wall += lag
+        else:
+            process.wait_until(due)
         process.advance_to(t_j)
-        lag = (time.perf_counter() - origin_wall) - (t_j - origin_sim) / rate
-        if lag <= LATE_TOLERANCE_S:
-            continue
-        if process.pacing["late_samples"] == 0 and not quiet:
-            print(f"machine: behind its {rate:g}x real-time target at t = {t_j:.3f} s (by "
-                  f"{1e3 * lag:.0f} ms): it runs on slower than that, without catching up "
-                  f"(bus_machine.json: realtime)", file=sys.stderr, flush=True)
-        process.pacing["slipped_s"] += lag
-        process.pacing["late_samples"] += 1
-        process.restart_pacing()
-        origin_wall, origin_sim = time.perf_counter(), t_j
 
 
 def realtime_line(realtime: dict) -> str:
@@ -333,6 +339,8 @@ def run_machine(scenario: Scenario, url: str = DEFAULT_URL, out_dir: str | Path 
 
     out = Path(out_dir) if out_dir is not None else Path("out") / scenario.name
     process = MachineProcess(scenario, DrakeLcm(url), realtime_rate=realtime_rate)
+    if sync:  # no faster than real time (Drake's pacing), waiting for the controller
+        process.simulator.set_target_realtime_rate(realtime_rate)
     since_wall = time.time()
     process.initialize()
     if not quiet:

@@ -34,3 +34,48 @@ def channel(signal: str) -> str:
 
 
 SENSED_CHANNELS = {name: channel(name) for name in SENSED_SIGNALS}
+
+
+class QueuedLcm:
+    """A process's own link to the bus through the lcm package (`lcm.LCM`), every message
+    delivered: a DrakeLcm subscription keeps one undelivered message (the oldest: a controller
+    busy for two sensor periods would get the older sample and lose the newer), and pydrake's
+    Subscribe gives no handle to change its queue. It offers the three calls the processes
+    make of a DrakeLcm (Subscribe, Publish, HandleSubscriptions)."""
+
+    QUEUE_CAPACITY = 1000
+    """Messages kept per subscription until handled (10 s of one sensor channel)."""
+
+    def __init__(self, url: str):
+        import lcm
+
+        self._lcm = lcm.LCM(url)  # raises RuntimeError on a URL it cannot open
+
+    def Subscribe(self, channel: str, handler) -> None:  # noqa: N802 - DrakeLcm's name
+        subscription = self._lcm.subscribe(f"^{channel}$", lambda _, data: handler(data))
+        subscription.set_queue_capacity(self.QUEUE_CAPACITY)
+
+    def Publish(self, channel: str, data: bytes) -> None:  # noqa: N802
+        self._lcm.publish(channel, data)
+
+    def HandleSubscriptions(self, timeout_millis: int) -> int:  # noqa: N802
+        """Handles every message waiting, waiting up to timeout_millis for a first one; the
+        number handled."""
+        handled = 0
+        timeout = max(0, int(timeout_millis))
+        while self._lcm.handle_timeout(timeout) > 0:
+            handled += 1
+            timeout = 0
+        return handled
+
+
+def process_lcm(url: str):
+    """The bus for a process's own subscriptions: a `QueuedLcm` when the lcm package is
+    installed (the `lcm` extra), else a DrakeLcm (a late controller may then take an older
+    sample than the newest, and lose the ones between)."""
+    try:
+        return QueuedLcm(url)
+    except ImportError:
+        from pydrake.lcm import DrakeLcm
+
+        return DrakeLcm(url)

@@ -78,14 +78,21 @@ def bus_summary(folder: str | Path, dead_time_s: float) -> dict:
     wall time) and one-way latency; the loop latency from the machine's publish of a sample
     to its arrival back as the command of that sample (wall ms and machine ms, the command's
     age at the valve driver), and the commands later than the pilot stage's latch at
-    stamp + dead_time_s (each taken one sample time late, or never)."""
+    stamp + dead_time_s (each taken one sample time late, or never). A sample's publish time
+    is the start of the machine's advance that published it (`apps.machine_process.
+    advance_paced`: a 1 us advance, whose wall time `publish_advance_wall` bounds how much
+    that overstates the latencies measured from it)."""
     folder = Path(folder)
     with np.load(folder / MACHINE_TIMING) as machine, np.load(folder / CONTROLLER_TIMING) as ctrl:
-        published = first_by_key(machine["sample_walls"])  # utime -> wall of the publish
+        # [utime, wall at the start and at the end of the advance that published it]
+        samples = machine["sample_walls"]
+        published = first_by_key(samples[:, :2])  # utime -> wall of the publish
         commands = machine["commands"]  # [machine time, sequence, stamp (s), wall]
         running = commands[commands[:, 0] > 0]
         steps = ctrl["step_walls"]  # [sample index, wall at start, wall at end]
         period_s = float(ctrl["period_s"])
+        on_sample = np.abs(samples[:, 0] / (1e6 * period_s)
+                           - np.round(samples[:, 0] / (1e6 * period_s))) < 1e-6
         channels = {}
         for name in ctrl.files:
             if not name.startswith(ARRIVAL_PREFIX):
@@ -97,7 +104,7 @@ def bus_summary(folder: str | Path, dead_time_s: float) -> dict:
                 "one_way": latency_summary(one_way_ms(published, arrived))}
         stamps = np.round(1e6 * running[:, 2]).astype(int)
         arrived_commands = first_by_key(np.column_stack([stamps, running[:, 3]]))
-        sent_commands = {int(round(1e6 * j * period_s)): end for j, _, end in steps}
+        sent_commands = first_by_key(ctrl["command_walls"])
         channels[COMMAND_CHANNEL] = {
             "messages": int(len(commands)), "rate_hz": rate_hz(arrived_commands.values()),
             "one_way": latency_summary(one_way_ms(sent_commands, arrived_commands))}
@@ -106,5 +113,7 @@ def bus_summary(folder: str | Path, dead_time_s: float) -> dict:
         return {"channels": channels,
                 "loop_latency_wall": latency_summary(one_way_ms(published, arrived_commands)),
                 "command_age_machine": latency_summary(age_ms),
+                "publish_advance_wall": latency_summary(
+                    1e3 * (samples[on_sample, 2] - samples[on_sample, 1])),
                 "dead_time_ms": 1e3 * dead_time_s, "commands_after_latch": late,
                 "samples_skipped": int(ctrl["skipped"].size), "steps": int(len(steps))}
