@@ -142,3 +142,50 @@ def test_the_realtime_summary_reports_the_rate_reached_and_the_slowest_second():
     kept = timing.realtime_summary(sim, sim / 0.5, target_rate=0.5, slipped_s=0.0,
                                    late_samples=0)
     assert kept["kept_target"] and kept["rate_reached"] == pytest.approx(0.5)
+
+
+@pytest.mark.slow
+def test_run_lcm_compare_reports_the_difference_rates_latencies_and_the_rate_reached(tmp_path):
+    """`dozer-drake run --lcm --compare` on udpm:// (the test law, 1 s at half real time): what
+    it writes agrees with the run's own files, recomputed here."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import dozer_drake
+
+    out = tmp_path / "out"
+    repo = Path(dozer_drake.__file__).parents[1]
+    env = dict(os.environ, PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    url = f"udpm://239.255.76.67:{7300 + os.getpid() % 200}?ttl=0"
+    done = subprocess.run(
+        [sys.executable, "-m", "dozer_drake.apps.cli", "run", "plant_stationary", "--lcm",
+         "--compare", "--realtime-rate", "0.5", "--set", "duration_s=1", "--out", str(out),
+         "--lcm-url", url], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads((out / "compare.json").read_text())
+    in_process = dozer_drake.simulate(load_scenario("plant_stationary",
+                                                    overrides={"duration_s": 1}))
+    with np.load(out / "timeseries.npz") as series:
+        difference = series["world_error"][:, 0] - in_process.world_error_m
+    world = report["world_error"]
+    assert world["difference_max_mm"] == pytest.approx(1e3 * np.max(np.abs(difference)))
+    assert world["difference_rms_mm"] == pytest.approx(1e3 * np.sqrt(np.mean(difference**2)))
+    assert f"difference max {world['difference_max_mm']:.4f} mm" in done.stdout
+    bus = report["bus"]
+    controller = json.loads((out / "bus_controller.json").read_text())
+    assert bus["samples_skipped"] == controller["samples_skipped"]
+    assert bus["steps"] + bus["samples_skipped"] == 100  # 1 s of 10 ms samples
+    joint = bus["channels"]["DOZER_JOINT"]
+    # Every sample the controller stepped for, t = 0.01 ... 0.99, arrived once (t = 1 may come
+    # after it ended; the t = 0 one repeats while the machine waits and is not timed).
+    assert joint["one_way"]["count"] >= 99 and joint["messages"] >= 100
+    # At 0.5x a sample every 20 ms of wall time, if the machine kept its target.
+    realtime = report["realtime"]
+    assert realtime == json.loads((out / "metrics.json").read_text())["realtime"]
+    assert realtime["target_rate"] == 0.5 and 0 < realtime["rate_reached"] <= 0.5 + 0.01
+    if realtime["kept_target"]:
+        assert joint["rate_hz"] == pytest.approx(50.0, rel=0.1)
+    machine = json.loads((out / "bus_machine.json").read_text())
+    assert bus["command_age_machine"]["max_ms"] == pytest.approx(machine["command_age_ms_max"])
