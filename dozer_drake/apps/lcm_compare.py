@@ -31,6 +31,11 @@ from dozer_drake.apps.process_args import load_scenario_and_sets
 from dozer_drake.bus.timing import bus_summary
 
 
+PEER_TIMEOUT_S = 1.0
+"""The controller's peer timeout in a comparison (wall time): on a loaded computer a process
+can go without the processor for longer than the default 2 Ts, which is no lost machine."""
+
+
 def world_error_difference(in_process_m: np.ndarray, over_bus_m: np.ndarray) -> dict:
     """max and RMS of the two runs' world-error difference (mm), and each run's max (mm)."""
     if in_process_m.shape != over_bus_m.shape:
@@ -90,7 +95,8 @@ def compare_over_lcm(scenario_arg: str, sets: Sequence[str], out: str | None, ur
     in_process = simulate(scenario)
     load_before = os.getloadavg()
     status = run_over_lcm(scenario_arg, sets, str(folder), url, quiet=True, sync=sync,
-                          realtime_rate=realtime_rate)
+                          realtime_rate=realtime_rate,
+                          controller_options=["--peer-timeout-s", str(PEER_TIMEOUT_S)])
     load_after = os.getloadavg()
     if status != 0:
         print(f"dozer-drake: the processes ended with status {status}: no comparison")

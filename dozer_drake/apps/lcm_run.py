@@ -17,9 +17,10 @@ def process_command(kind: str, scenario: str, options: Sequence[str]) -> list[st
 
 
 def run_over_lcm(scenario: str, sets: Sequence[str], out: str | None, url: str,
-                 quiet: bool = False, sync: bool = False, realtime_rate: float = 1.0) -> int:
+                 quiet: bool = False, sync: bool = False, realtime_rate: float = 1.0,
+                 controller_options: Sequence[str] = ()) -> int:
     """Starts the controller, then the machine (in lock-step with sync, else paced at
-    realtime_rate), waits for the
+    realtime_rate; the controller with controller_options too), waits for the
     machine and then for the controller (stopping it after STOP_TIMEOUT_S); the machine's exit
     status, or the controller's if the machine succeeded and the controller did not. Ctrl-C
     stops both."""
@@ -28,7 +29,8 @@ def run_over_lcm(scenario: str, sets: Sequence[str], out: str | None, url: str,
         options += ["--out", out]
     if quiet:
         options.append("--quiet")
-    controller = subprocess.Popen(process_command("controller", scenario, options))
+    controller = subprocess.Popen(process_command("controller", scenario,
+                                                  options + list(controller_options)))
     pacing = ["--sync"] if sync else [f"--realtime-rate={realtime_rate!r}"]
     machine = subprocess.Popen(process_command("machine", scenario, options + pacing))
     try:
