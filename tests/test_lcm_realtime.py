@@ -130,6 +130,12 @@ def test_the_bus_summary_joins_the_two_processes_timings(tmp_path):
     assert summary["publish_advance_wall"]["max_ms"] == pytest.approx(0.5)
 
 
+def test_a_command_is_after_the_latch_from_an_age_of_the_dead_time_or_any_age_without_one():
+    ages_ms = [0.0, 10.0, 29.99, 30.0, 45.0]
+    assert timing.commands_after_latch(ages_ms, dead_time_s=0.03) == 2  # 30 and 45
+    assert timing.commands_after_latch(ages_ms, dead_time_s=0.0) == 4  # all but the on-time
+
+
 def test_the_realtime_summary_reports_the_rate_reached_and_the_slowest_second():
     # 2 s simulated: the first second in 2 s of wall time (0.5x), the second in 1 s (1x).
     sim = np.linspace(0.0, 2.0, 201)

@@ -42,7 +42,7 @@ from dozer_drake.bus.processes import (
     publishers,
     sample_period_s,
 )
-from dozer_drake.bus.timing import MACHINE_TIMING, realtime_summary
+from dozer_drake.bus.timing import MACHINE_TIMING, commands_after_latch, realtime_summary
 from dozer_drake.errors import UsageError
 from dozer_drake.scenario import Scenario
 from dozer_drake.simulation import SimulationResult
@@ -183,8 +183,8 @@ class MachineProcess:
                                        if age_ms.size else None),
                 "command_age_ms_max": float(np.max(age_ms)) if age_ms.size else None,
                 "command_sequence_gaps": int(np.sum(np.diff(sequences) > 1)),
-                "commands_after_latch": int(np.sum(
-                    age_ms >= 1e3 * self.scenario.delays.valve_dead_time_s - 1e-6)),
+                "commands_after_latch": commands_after_latch(
+                    age_ms, self.scenario.delays.valve_dead_time_s),
                 "last_command_sent_s": float(sent[-1]),
                 "last_command_arrival_s": float(arrivals[-1]),
             }

@@ -32,6 +32,18 @@ def latency_summary(ms: np.ndarray) -> dict:
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(np.max(ms))}
 
 
+def commands_after_latch(age_ms: np.ndarray, dead_time_s: float) -> int:
+    """How many commands, by their age on arrival at the machine (machine ms), came too late
+    for the instant the in-process valve takes them: the pilot stage latches the driver's
+    command at stamp + dead_time_s, seeing what had arrived before that instant (an age of
+    the dead time is late); without a dead time the command acts from its arrival, on time
+    only at its stamp itself (age 0, as in lock-step)."""
+    age_ms = np.asarray(age_ms, dtype=float)
+    if dead_time_s == 0:
+        return int(np.sum(age_ms > 1e-6))
+    return int(np.sum(age_ms >= 1e3 * dead_time_s - 1e-6))
+
+
 def first_by_key(rows: np.ndarray) -> dict[int, float]:
     """{key: value} of rows [key, value], the first row of each key (a message received twice,
     or the machine's t = 0 samples repeated while it waited, counts once)."""
@@ -109,7 +121,7 @@ def bus_summary(folder: str | Path, dead_time_s: float) -> dict:
             "messages": int(len(commands)), "rate_hz": rate_hz(arrived_commands.values()),
             "one_way": latency_summary(one_way_ms(sent_commands, arrived_commands))}
         age_ms = 1e3 * (running[:, 0] - running[:, 2])
-        late = int(np.sum(age_ms >= 1e3 * dead_time_s - 1e-6))
+        late = commands_after_latch(age_ms, dead_time_s)
         return {"channels": channels,
                 "loop_latency_wall": latency_summary(one_way_ms(published, arrived_commands)),
                 "command_age_machine": latency_summary(age_ms),
