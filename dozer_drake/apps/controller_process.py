@@ -33,11 +33,11 @@ from dozer_drake.bus.channels import (
     CONTROLLER_STATUS_CHANNEL,
     DEFAULT_URL,
     HEARTBEAT_CHANNEL,
+    QueuedLcm,
     process_lcm,
 )
 from dozer_drake.bus.codec import from_utime, to_utime
 from dozer_drake.bus.dozer_lcm import signal_t, valve_command_t
-from dozer_drake.bus.timing import ARRIVAL_PREFIX, CONTROLLER_TIMING
 from dozer_drake.bus.processes import (
     COMMAND_PUBLISH_OFFSET_S,
     build_controller_process,
@@ -46,6 +46,7 @@ from dozer_drake.bus.processes import (
     controller_channels,
     sample_period_s,
 )
+from dozer_drake.bus.timing import ARRIVAL_PREFIX, CONTROLLER_TIMING
 from dozer_drake.control.records import SolveLog
 from dozer_drake.errors import UsageError
 from dozer_drake.scenario import Scenario
@@ -76,7 +77,7 @@ class ControllerProcess:
     through (a subscriber on the bus would hold whichever arrived last, a newer sample's when
     it arrives during a step), and forwards the diagram's commands to the bus."""
 
-    def __init__(self, scenario: Scenario, lcm: DrakeLcm):
+    def __init__(self, scenario: Scenario, lcm: DrakeLcm | QueuedLcm):
         self.scenario, self.lcm = scenario, lcm
         self._diagram_lcm = DrakeLcm("memq://")
         self.diagram = build_controller_process(scenario, self._diagram_lcm)
@@ -90,9 +91,6 @@ class ControllerProcess:
         self.step_index = 0
         self.received = 0
         self.last_arrival = time.monotonic()
-        self.skip_ahead = True
-        """Whether a late step skips to the newest sample (`step`); off, it steps through
-        every sample in turn (queueing)."""
         self.skipped: list[int] = []
         """The indices of the sensor samples skipped (t = index * period_s)."""
         self.step_walls: list[tuple[int, float, float]] = []
@@ -168,18 +166,17 @@ class ControllerProcess:
         of a controller sample is published; then the controller's status (CONTROLLER_STATUS_
         CHANNEL).
 
-        Late (the machine has already delivered a newer sample t_m on every channel) and with
-        skip_ahead, it skips to t_m instead: samples j..m-1 are not processed (`skipped`), as
+        Late (the machine has already delivered a newer sample t_m on every channel), it skips to t_m instead: samples j..m-1 are not processed (`skipped`), as
         if they had never come. The context jumps to just after t_(m-1)'s command publish
         (SKIP_TO_AFTER_S; the Simulator initialised there without initialisation events, so
         that the loggers log nothing and the publisher repeats nothing), so no event of the
         skipped samples fires (no filter update and no solve for them; the controller's few
         continuous states, the spool predictor and the load observer, are not integrated over
-        the gap), and the step hands the subscribers t_m's messages. A command
-        always carries its own sample's stamp, so the valve driver ages it on the machine's
-        clock. The first step (t = 0) never skips."""
+        the gap), and the step hands the subscribers t_m's messages. A command always carries
+        its own sample's stamp, so the valve driver ages it on the machine's clock. The first
+        step (t = 0) never skips."""
         newest = self.newest_index()
-        if self.skip_ahead and self.step_index > 0 and newest > self.step_index:
+        if self.step_index > 0 and newest > self.step_index:
             self.skipped.extend(range(self.step_index, newest))
             self.context.SetTime((newest - 1) * self.period_s + SKIP_TO_AFTER_S)
             self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
@@ -239,7 +236,7 @@ def write_controller_outputs(process: ControllerProcess, out: Path, status: str)
               "sensor_messages_received": process.received,
               "heartbeats_received": process.heartbeats,
               "samples_skipped": len(process.skipped),
-              "first_skipped_s": (process.skipped[0] * process.period_s
+              "first_skipped_s": (round(process.skipped[0] * process.period_s, 6)
                                   if process.skipped else None)}
     if log is not None and log.records:
         wall_ms = log.array("wall_ms")
