@@ -1,5 +1,5 @@
-"""The two processes in real time: a late controller skips to the newest sensor sample rather
-than queueing (on memq://, with a fake clock for the arrivals and the steps' durations), its
+"""The two processes in real time: a late controller skips the sensor samples it is too late
+for rather than queueing (on memq://, with a fake clock for the arrivals and the steps' durations), its
 commands keep their own samples' stamps, and what the runs measure of the bus (`bus.timing`)
 is summarised as defined: rates, one-way latencies, commands after the pilot stage's latch,
 the real-time rate the machine reached."""
@@ -15,6 +15,7 @@ from pydrake.lcm import DrakeLcm
 from dozer_drake.apps.controller_process import (
     CONTROLLER_REPORT,
     ControllerProcess,
+    first_sample_in_time,
     write_controller_outputs,
 )
 from dozer_drake.bus import timing
@@ -27,15 +28,18 @@ PERIOD_MS, SAMPLES = 10, 14
 """The sensors' period (plant_stationary: 10 ms) and the samples each fake run offers."""
 
 
-def _run_on_a_fake_clock(step_ms, tmp_path):
+def _run_on_a_fake_clock(step_ms, tmp_path, dead_time_s=0.0):
     """A controller process (the test law, on memq://) fed sample j at j * PERIOD_MS of a fake
-    clock; step k costs step_ms(k) of it. Before each step the samples arrived by then are
+    clock; step k costs step_ms(k) of it. dead_time_s is the pilot stage's dead time its skip
+    rule counts with (the test law's scenarios have none: set on the process, the only
+    place the rule reads it). Before each step the samples arrived by then are
     published, and an idle controller waits (the clock moves on) for the next one. Returns the
     process, the samples it stepped through and the stamps (ms) of the commands it sent."""
     scenario = load_scenario("plant_stationary", overrides={"duration_s": 0.2})
     assert round(1e3 * scenario.sensors.sample_period_s) == PERIOD_MS
     lcm = DrakeLcm("memq://")
     process = ControllerProcess(scenario, lcm)
+    process.dead_time_s = dead_time_s
     commands = []
     lcm.Subscribe(COMMAND_CHANNEL, lambda data: commands.append(
         round(1e3 * from_utime(valve_command_t.decode(data).utime))))
@@ -72,18 +76,32 @@ def _run_on_a_fake_clock(step_ms, tmp_path):
     return process, stepped, commands
 
 
-@pytest.mark.parametrize("step_ms, skipped", [
+def test_the_oldest_sample_still_in_time_is_the_first_whose_latch_is_ahead():
+    # Samples every 10 ms, the machine at sample 20 (t = 0.2 s).
+    assert first_sample_in_time(20, 0.0, 0.01) == 20  # no dead time: the newest
+    assert first_sample_in_time(20, 0.03, 0.01) == 18  # latch at 0.21 s; 17's at 0.20 passed
+    assert first_sample_in_time(20, 0.025, 0.01) == 18  # 18's latch at 0.205, 17's at 0.195
+    assert first_sample_in_time(20, 0.005, 0.01) == 20
+
+
+@pytest.mark.parametrize("step_ms, dead_time_s, skipped", [
     # Each step 15 ms against a sample every 10: at 30 ms samples 2 and 3 are in, so 2 is
     # skipped; at 60 ms 5 (6 in), at 90 ms 8: every third sample from 2 on.
-    (lambda k: 15, [2, 5, 8, 11]),
+    (lambda k: 15, 0.0, [2, 5, 8, 11]),
+    # The same with a 30 ms dead time: a sample is in time while the machine is less than 3
+    # samples on. At 90 ms (step 6, the 7th) samples up to 9 are in: 6's latch (90 ms) has
+    # passed, 7 is stepped; at 120 ms up to 12: 9 skipped, 10 stepped.
+    (lambda k: 15, 0.03, [6, 9]),
     # A long step (sample 1's, 35 ms: a slow solve) ending at 45 ms, when samples 2-4 are in:
     # 2 and 3 skipped; fast steps after it keep up (they wait for each sample).
-    (lambda k: 35 if k == 1 else 5, [2, 3]),
+    (lambda k: 35 if k == 1 else 5, 0.0, [2, 3]),
+    # ... with a 30 ms dead time: at 45 ms, 2's latch (50 ms) is ahead: nothing skipped.
+    (lambda k: 35 if k == 1 else 5, 0.03, []),
     # Fast steps: never late, every sample in turn.
-    (lambda k: 4, [])])
-def test_a_late_controller_skips_to_the_newest_sample_and_keeps_its_stamps(step_ms, skipped,
-                                                                           tmp_path):
-    process, stepped, commands = _run_on_a_fake_clock(step_ms, tmp_path)
+    (lambda k: 4, 0.0, [])])
+def test_a_late_controller_skips_the_samples_it_is_too_late_for_and_keeps_its_stamps(
+        step_ms, dead_time_s, skipped, tmp_path):
+    process, stepped, commands = _run_on_a_fake_clock(step_ms, tmp_path, dead_time_s)
     assert process.skipped == skipped
     assert stepped == [j for j in range(SAMPLES) if j not in skipped]
     # A command per sample time Ts = 40 ms that was stepped through, stamped with that sample;

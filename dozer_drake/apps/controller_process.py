@@ -64,6 +64,14 @@ LOST_PEER_STATUS = 3
 """The controller's exit status when it lost the machine."""
 
 
+def first_sample_in_time(newest: int, dead_time_s: float, period_s: float) -> int:
+    """The oldest sensor sample a controller that has the samples up to `newest` (indices,
+    t = index * period_s) may still step through: the first whose command latch, dead_time_s
+    after it (the pilot stage's), is still ahead of the machine's clock at `newest`; the
+    newest itself when none is (without a dead time: the newest)."""
+    return min(newest, int(math.floor(newest - dead_time_s / period_s + 1e-9)) + 1)
+
+
 class LostPeer(RuntimeError):
     """No sensor message from the machine within the peer timeout."""
 
@@ -88,6 +96,7 @@ class ControllerProcess:
         ApplySimulatorConfig(scenario.simulator, self.simulator)
         self.context = self.simulator.get_mutable_context()
         self.period_s = sample_period_s(scenario)
+        self.dead_time_s = scenario.delays.valve_dead_time_s
         self.step_index = 0
         self.received = 0
         self.last_arrival = time.monotonic()
@@ -166,8 +175,13 @@ class ControllerProcess:
         of a controller sample is published; then the controller's status (CONTROLLER_STATUS_
         CHANNEL).
 
-        Late (the machine has already delivered a newer sample t_m on every channel), it skips to t_m instead: samples j..m-1 are not processed (`skipped`), as
-        if they had never come. The context jumps to just after t_(m-1)'s command publish
+        Late, it skips the samples it is too late for (`first_sample_in_time`): with the
+        machine's newest sample t_n on every channel, the samples whose command latch (the
+        pilot stage's dead time after them) the machine's clock has passed, up to the newest;
+        so a controller behind by less than the dead time steps through every sample, and
+        without a dead time it takes the newest. It goes on with sample t_m, the oldest one
+        still in time: samples j..m-1 are not processed (`skipped`), as if they had never
+        come. The context jumps to just after t_(m-1)'s command publish
         (SKIP_TO_AFTER_S; the Simulator initialised there without initialisation events, so
         that the loggers log nothing and the publisher repeats nothing), so no event of the
         skipped samples fires (no filter update and no solve for them; the controller's few
@@ -175,12 +189,12 @@ class ControllerProcess:
         the gap), and the step hands the subscribers t_m's messages. A command always carries
         its own sample's stamp, so the valve driver ages it on the machine's clock. The first
         step (t = 0) never skips."""
-        newest = self.newest_index()
-        if self.step_index > 0 and newest > self.step_index:
-            self.skipped.extend(range(self.step_index, newest))
-            self.context.SetTime((newest - 1) * self.period_s + SKIP_TO_AFTER_S)
+        target = first_sample_in_time(self.newest_index(), self.dead_time_s, self.period_s)
+        if self.step_index > 0 and target > self.step_index:
+            self.skipped.extend(range(self.step_index, target))
+            self.context.SetTime((target - 1) * self.period_s + SKIP_TO_AFTER_S)
             self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
-            self.step_index = newest
+            self.step_index = target
         start = time.time()
         self._deliver(self.step_index)
         self.simulator.AdvanceTo(self.next_time + COMMAND_PUBLISH_OFFSET_S)
