@@ -28,11 +28,11 @@ PERIOD_MS, SAMPLES = 10, 14
 """The sensors' period (plant_stationary: 10 ms) and the samples each fake run offers."""
 
 
-def _run_on_a_fake_clock(step_ms, tmp_path, dead_time_s=0.0):
+def _run_on_a_fake_clock(step_ms, tmp_path, dead_time_s=0.0, lost=()):
     """A controller process (the test law, on memq://) fed sample j at j * PERIOD_MS of a fake
     clock; step k costs step_ms(k) of it. dead_time_s is the pilot stage's dead time its skip
     rule counts with (the test law's scenarios have none: set on the process, the only
-    place the rule reads it). Before each step the samples arrived by then are
+    place the rule reads it). The samples in `lost` never arrive. Before each step the samples arrived by then are
     published, and an idle controller waits (the clock moves on) for the next one. Returns the
     process, the samples it stepped through and the stamps (ms) of the commands it sent."""
     scenario = load_scenario("plant_stationary", overrides={"duration_s": 0.2})
@@ -48,7 +48,7 @@ def _run_on_a_fake_clock(step_ms, tmp_path, dead_time_s=0.0):
     def arrive_until(now_ms):
         nonlocal published
         while published < SAMPLES and published * PERIOD_MS <= now_ms:
-            for channel in process.channels:
+            for channel in process.channels if published not in lost else ():
                 message = signal_t()
                 message.utime = to_utime(1e-3 * published * PERIOD_MS)
                 message.sequence, message.value, message.size = published + 1, [0.1, 0.0], 2
@@ -72,7 +72,8 @@ def _run_on_a_fake_clock(step_ms, tmp_path, dead_time_s=0.0):
         k += 1
         arrive_until(now)
     lcm.HandleSubscriptions(0)
-    write_controller_outputs(process, tmp_path, "done")
+    if tmp_path is not None:
+        write_controller_outputs(process, tmp_path, "done")
     return process, stepped, commands
 
 
@@ -113,6 +114,12 @@ def test_a_late_controller_skips_the_samples_it_is_too_late_for_and_keeps_its_st
     with np.load(tmp_path / timing.CONTROLLER_TIMING) as saved:
         np.testing.assert_array_equal(saved["skipped"], skipped)
         np.testing.assert_array_equal(saved["step_walls"][:, 0], stepped)
+
+
+def test_a_sample_whose_message_was_lost_is_skipped_when_the_next_one_comes():
+    process, stepped, _ = _run_on_a_fake_clock(lambda k: 4, tmp_path=None, lost=(5,))
+    assert process.skipped == [5]
+    assert stepped == [j for j in range(SAMPLES) if j != 5]
 
 
 def test_the_bus_summary_joins_the_two_processes_timings(tmp_path):

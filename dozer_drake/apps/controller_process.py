@@ -140,11 +140,14 @@ class ControllerProcess:
         """The sensor sample the next step processes."""
         return self.step_index * self.period_s
 
+    def complete(self) -> set[int]:
+        """The sensor samples (indices: t = index * period_s) every channel read has
+        delivered, not yet stepped through."""
+        return set.intersection(*(set(messages) for messages in self.samples.values()))
+
     def newest_index(self) -> int:
-        """The newest sensor sample every channel read has delivered (its index: t = index *
-        period_s); -1 before one has."""
-        complete = set.intersection(*(set(messages) for messages in self.samples.values()))
-        return max(complete, default=-1)
+        """The newest sensor sample every channel read has delivered; -1 before one has."""
+        return max(self.complete(), default=-1)
 
     def _deliver(self, index: int) -> None:
         """The messages of sample `index` into the diagram's subscribers (taken into the
@@ -189,7 +192,10 @@ class ControllerProcess:
         the gap), and the step hands the subscribers t_m's messages. A command always carries
         its own sample's stamp, so the valve driver ages it on the machine's clock. The first
         step (t = 0) never skips."""
-        target = first_sample_in_time(self.newest_index(), self.dead_time_s, self.period_s)
+        complete = self.complete()
+        in_time = first_sample_in_time(max(complete), self.dead_time_s, self.period_s)
+        # The oldest complete one still in time (an incomplete one before it lost a message).
+        target = min(k for k in complete if k >= max(in_time, self.step_index))
         if self.step_index > 0 and target > self.step_index:
             self.skipped.extend(range(self.step_index, target))
             self.context.SetTime((target - 1) * self.period_s + SKIP_TO_AFTER_S)
