@@ -129,8 +129,9 @@ def _machine_replay(name: str, commands: Path, out: Path | None, simulator: dict
     data = logger.FindLog(context)
     if out is not None:
         np.savez(out, time=data.sample_times(), edge=data.data().T)
-    return {"wall_s": wall, "cpu_s": cpu,
-            "steps": simulator_.get_integrator().get_num_steps_taken()}
+    integrator = simulator_.get_integrator()
+    return {"wall_s": wall, "cpu_s": cpu, "steps": integrator.get_num_steps_taken(),
+            "evaluations": integrator.get_num_derivative_evaluations()}
 
 
 def worker(argv: list[str]) -> None:

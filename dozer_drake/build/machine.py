@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import (ConstantVectorSource, MatrixGain, Multiplexer,
                                         TrajectorySource, ZeroOrderHold)
 from pydrake.trajectories import PiecewisePolynomial
@@ -25,6 +25,7 @@ from dozer_drake.build.scenario_physics import (
 from dozer_drake.model import physics
 from dozer_drake.scenario import EdgeLoad, Scenario
 from dozer_drake.systems.body_motion import BodyMotionSource
+from dozer_drake.systems.constant_source import ConstantSource
 from dozer_drake.systems.hydraulics import CylinderHydraulics
 from dozer_drake.systems.plant import (
     BladeEdgeSensor,
@@ -82,6 +83,17 @@ def edge_load_trajectory(load: EdgeLoad, duration_s: float) -> PiecewisePolynomi
         times, forces = [0.0, load.start_s, load.start_s + ramp, end], [0.0, 0.0, -1.0, -1.0]
     values = np.vstack([np.zeros(len(times)), load.downward_force_n * np.array(forces)])
     return PiecewisePolynomial.FirstOrderHold(times, values)
+
+
+def edge_load_source(load: EdgeLoad, duration_s: float) -> LeafSystem:
+    """The edge load's source (output "y0"): `edge_load_trajectory` played by a
+    TrajectorySource, or a `ConstantSource` when the load does not change (no load, or a step
+    at t = 0), so that what reads it (the plant's applied spatial force, a Python system) is
+    computed once per run, not once per derivative evaluation."""
+    trajectory = edge_load_trajectory(load, duration_s)
+    if load.downward_force_n == 0.0 or (load.start_s == 0.0 and load.ramp_s == 0.0):
+        return ConstantSource(trajectory.value(0.0)[:, 0])
+    return TrajectorySource(trajectory)
 
 
 def connect_command_replay(builder: DiagramBuilder, machine: Diagram, times: np.ndarray,
@@ -194,8 +206,7 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
                         edge_load.GetInputPort("body_velocity"))
         edge_load_force = edge_load.GetOutputPort("edge_force")
     else:
-        edge_load = add("edge_load", TrajectorySource(edge_load_trajectory(scenario.edge_load,
-                                                                           scenario.duration_s)))
+        edge_load = add("edge_load", edge_load_source(scenario.edge_load, scenario.duration_s))
         edge_load_force = edge_load.get_output_port()
     # The plant applies the edge load itself (a spatial force): EdgeForceToGeneralized's J^T F
     # is only read by the logs and the initial state, off the derivative evaluations.

@@ -297,9 +297,11 @@ class EdgeForceOnBlade(LeafSystem):
         self._body = edge.body().index()
         self._point = edge.GetFixedPoseInBodyFrame().translation().copy()
         self._edge_force = self.DeclareVectorInputPort("edge_force", 2)
+        # Computed again only when the force changes (not on every change of time or state):
+        # with a constant load, once per run.
         self.DeclareAbstractOutputPort(
             "spatial_force", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
-            self._calc)
+            self._calc, prerequisites_of_calc={self._edge_force.ticket()})
 
     def _calc(self, context, value) -> None:
         f_x, f_z = self._edge_force.Eval(context)

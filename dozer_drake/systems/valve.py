@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import numpy as np
+import math
+
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dozer_drake.model import compiled, physics
@@ -41,7 +42,7 @@ class SpoolValve(LeafSystem):
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         u = self._command.Eval(context)[0]
-        if not np.isfinite(u):
+        if not math.isfinite(u):
             raise RuntimeError(
                 f"SpoolValve: non-finite valve command {u} at t={context.get_time()}")
         state = context.get_continuous_state_vector()

@@ -34,7 +34,10 @@ def watchdog_gain(age_s: float, watchdog_s: float, ramp_s: float) -> float:
 def valid_command(command: float, stamp: np.ndarray) -> bool:
     """A command the driver may act on: a finite command and time stamp, and a sequence number
     >= 1 (0 is the empty message a subscriber holds before any arrives)."""
-    return bool(math.isfinite(command) and np.all(np.isfinite(stamp)) and stamp[SEQUENCE] >= 1)
+    # math.isfinite per element, not np.all(np.isfinite(...)): called on every derivative
+    # evaluation, where numpy's reductions on two elements cost more than the driver's logic.
+    return bool(math.isfinite(command) and math.isfinite(stamp[SEQUENCE])
+                and math.isfinite(stamp[SENT_S]) and stamp[SEQUENCE] >= 1)
 
 
 class ValveDriver(LeafSystem):
