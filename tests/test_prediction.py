@@ -75,9 +75,11 @@ def _plant_rates(theta, theta_dot, p_a, p_b, x_v, x_v_dot, u):
     openings, fed into CylinderHydraulics' [dp_a, dp_b] (MPa/s) and joint torque (N m)."""
     valve = SpoolValve(P.valve)
     valve_context = valve.CreateDefaultContext()
-    valve_context.SetContinuousState([x_v, x_v_dot])
+    valve.set_spool(valve_context, x_v, x_v_dot)
     valve.GetInputPort("command").FixValue(valve_context, [u])
-    spool_rates = valve.EvalTimeDerivatives(valve_context).CopyToVector()
+    # The valve's state holds the rate over the natural frequency.
+    spool_rates = (valve.EvalTimeDerivatives(valve_context).CopyToVector()
+                   * [1.0, P.valve.natural_frequency_rad_s])
     openings = valve.GetOutputPort("opening").Eval(valve_context)
     hydraulics = CylinderHydraulics(P)
     context = hydraulics.CreateDefaultContext()

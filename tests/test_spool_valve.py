@@ -17,9 +17,15 @@ XI = 0.7
 def _valve_context(state, u):
     valve = SpoolValve(ValveParams())
     context = valve.CreateDefaultContext()
-    context.SetContinuousState(state)
+    valve.set_spool(context, *state)
     valve.GetInputPort("command").FixValue(context, [u])
     return valve, context
+
+
+def _rates(valve, context):
+    """[x_v_dot, x_v_ddot] (1/s, 1/s^2) from the valve's derivatives (its state holds the rate
+    in units of the natural frequency)."""
+    return valve.EvalTimeDerivatives(context).CopyToVector() * [1.0, WN]
 
 
 def test_ports_and_default_state():
@@ -38,7 +44,7 @@ def test_derivatives_are_eq_4(state, u):
     valve, context = _valve_context(state, u)
     x_v, x_v_dot = state
     expected = [x_v_dot, -2 * XI * WN * x_v_dot - WN**2 * x_v + WN**2 * u]
-    np.testing.assert_allclose(valve.EvalTimeDerivatives(context).CopyToVector(), expected,
+    np.testing.assert_allclose(_rates(valve, context), expected,
                                rtol=1e-13, atol=1e-9)
 
 
@@ -47,7 +53,7 @@ def test_command_saturates(u, saturated):
     state = [0.1, 0.5]
     valve, context = _valve_context(state, u)
     expected = [0.5, -2 * XI * WN * 0.5 - WN**2 * 0.1 + WN**2 * saturated]
-    np.testing.assert_allclose(valve.EvalTimeDerivatives(context).CopyToVector(), expected,
+    np.testing.assert_allclose(_rates(valve, context), expected,
                                rtol=1e-13)
 
 
@@ -58,9 +64,13 @@ def test_non_finite_command_raises(u):
         valve.EvalTimeDerivatives(context)
 
 
-def test_spool_output_is_state():
+def test_spool_output_is_position_and_rate():
     valve, context = _valve_context([0.42, -1.5], 0.0)
-    np.testing.assert_array_equal(valve.GetOutputPort("spool").Eval(context), [0.42, -1.5])
+    np.testing.assert_allclose(valve.GetOutputPort("spool").Eval(context), [0.42, -1.5],
+                               rtol=1e-15)
+    # The state holds the rate over the natural frequency: of order one, like x_v.
+    np.testing.assert_allclose(context.get_continuous_state_vector().CopyToVector(),
+                               [0.42, -1.5 / WN], rtol=1e-15)
 
 
 @pytest.mark.parametrize("x_v", [-1.2, -0.6, -0.2, -0.05, 0.0, 0.12, 0.2, 0.6, 1.0])
@@ -96,7 +106,7 @@ def test_step_response_matches_second_order_closed_form():
     x, x_dot = [], []
     for t in times:
         simulator.AdvanceTo(t)
-        state = context.get_continuous_state_vector().CopyToVector()
+        state = valve.GetOutputPort("spool").Eval(context)
         x.append(state[0])
         x_dot.append(state[1])
     x, x_dot = np.array(x), np.array(x_dot)

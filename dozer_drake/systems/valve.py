@@ -19,7 +19,11 @@ class SpoolValve(LeafSystem):
     Output ports:
       spool: spool position x_v (normalised) and rate x_v_dot (1/s).
       opening: relative openings [eps_PA, eps_PB, eps_AT, eps_BT] in [0, 1].
-    Continuous state: [x_v, x_v_dot], default zero (valve centred).
+    Continuous state: [x_v, x_v_dot / natural_frequency_rad_s], default zero (valve centred);
+    set it with `set_spool`. The rate is held in units of the natural frequency so that both
+    states are of order one: Drake's error control is absolute per state, and x_v_dot in 1/s
+    (up to ~60 at 10 Hz) set the step size of the whole machine (1.8x the steps of the scaled
+    state at the same accuracy, for no better edge), as pressures in Pa would.
     """
 
     def __init__(self, params: ValveParams):
@@ -30,11 +34,26 @@ class SpoolValve(LeafSystem):
         self._tables = compiled.valve_tables(params)
         self._openings_kernel = compiled.plant_kernel("valve_openings", self._tables, 0.0)
         self._command = self.DeclareVectorInputPort("command", 1)
-        state_index = self.DeclareContinuousState(1, 1, 0)
-        self.DeclareStateOutputPort("spool", state_index)
+        self._rate_scale = params.natural_frequency_rad_s
+        self.DeclareContinuousState(2)
+        self.DeclareVectorOutputPort("spool", 2, self._calc_spool,
+                                     prerequisites_of_calc={self.xc_ticket()})
         self.DeclareVectorOutputPort(
             "opening", 4, self._calc_opening, prerequisites_of_calc={self.xc_ticket()}
         )
+
+    def set_spool(self, context, x_v: float, x_v_dot: float) -> None:
+        """Sets the spool position x_v (normalised) and rate x_v_dot (1/s) in this system's
+        context."""
+        context.SetContinuousState([x_v, x_v_dot / self._rate_scale])
+
+    def _spool(self, context) -> tuple[float, float]:
+        """(x_v, x_v_dot (1/s)) from the state."""
+        state = context.get_continuous_state_vector()
+        return state.GetAtIndex(0), state.GetAtIndex(1) * self._rate_scale
+
+    def _calc_spool(self, context, output: BasicVector):
+        output.SetFromVector(self._spool(context))
 
     def _calc_opening(self, context, output: BasicVector):
         x_v = context.get_continuous_state_vector().GetAtIndex(0)
@@ -45,9 +64,9 @@ class SpoolValve(LeafSystem):
         if not math.isfinite(u):
             raise RuntimeError(
                 f"SpoolValve: non-finite valve command {u} at t={context.get_time()}")
-        state = context.get_continuous_state_vector()
-        x_v, x_v_dot = state.GetAtIndex(0), state.GetAtIndex(1)
+        x_v, x_v_dot = self._spool(context)
         u = min(max(u, -1.0), 1.0)
         vector = derivatives.get_mutable_vector()
         vector.SetAtIndex(0, x_v_dot)
-        vector.SetAtIndex(1, physics.spool_acceleration(self._params, x_v, x_v_dot, u))
+        vector.SetAtIndex(1, physics.spool_acceleration(self._params, x_v, x_v_dot, u)
+                          / self._rate_scale)
