@@ -87,9 +87,9 @@ class CylinderHydraulics(LeafSystem):
 
     def _outputs(self, context):
         """(x, x_dot, force, torque) of `plant_rates.cylinder_outputs`."""
-        theta, theta_dot = self._joint_state.Eval(context)
+        theta, theta_dot = self._joint_state.Eval(context).tolist()
         state = context.get_continuous_state_vector()
-        return self._outputs_kernel(*self._arm_cyl, float(theta), float(theta_dot),
+        return self._outputs_kernel(*self._arm_cyl, theta, theta_dot,
                                     state.GetAtIndex(0) * PA_PER_MPA,
                                     state.GetAtIndex(1) * PA_PER_MPA)
 
@@ -107,14 +107,16 @@ class CylinderHydraulics(LeafSystem):
         output.SetAtIndex(0, self._outputs(context)[2])
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        eps_pa, eps_pb, eps_at, eps_bt = self._opening.Eval(context)
-        theta, theta_dot = self._joint_state.Eval(context)
-        state = context.get_continuous_state_vector().CopyToVector() * PA_PER_MPA
-        p_s = state[2] if self._supply is not None else self._cyl.supply_pressure_pa
-        dp_a, dp_b, dp_s = self._rates_kernel(
-            *self._kernel_params, float(eps_pa), float(eps_pb), float(eps_at), float(eps_bt),
-            float(theta), float(theta_dot), float(state[0]), float(state[1]), float(p_s),
-            self._supply is not None)
+        # Python floats (tolist, GetAtIndex), not numpy scalars: this runs on every derivative
+        # evaluation, where unpacking numpy arrays and float() cost more than the kernel.
+        openings = self._opening.Eval(context).tolist()
+        theta, theta_dot = self._joint_state.Eval(context).tolist()
+        state = context.get_continuous_state_vector()
+        p_a, p_b = state.GetAtIndex(0) * PA_PER_MPA, state.GetAtIndex(1) * PA_PER_MPA
+        p_s = (state.GetAtIndex(2) * PA_PER_MPA if self._supply is not None
+               else float(self._cyl.supply_pressure_pa))
+        dp_a, dp_b, dp_s = self._rates_kernel(*self._kernel_params, *openings, theta, theta_dot,
+                                              p_a, p_b, p_s, self._supply is not None)
         vector = derivatives.get_mutable_vector()
         vector.SetAtIndex(0, dp_a / PA_PER_MPA)
         vector.SetAtIndex(1, dp_b / PA_PER_MPA)

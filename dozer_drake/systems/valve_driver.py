@@ -107,10 +107,12 @@ class ValveDriver(LeafSystem):
     def _received(self, context) -> tuple[float, np.ndarray, float] | None:
         """The command to act on: (u, stamp, theta1_ref), the input's if valid, else the
         latched one; None if there is none."""
-        u = self._command.Eval(context)[0]
-        stamp = self._stamp.Eval(context)
+        # Python floats (item, tolist), not numpy scalars: this runs on every derivative
+        # evaluation, where numpy scalar arithmetic costs more than the logic.
+        u = self._command.Eval(context).item(0)
+        stamp = self._stamp.Eval(context).tolist()
         if valid_command(u, stamp):
-            return u, stamp, self._reference.Eval(context)[0]
+            return u, stamp, self._reference.Eval(context).item(0)
         latched = context.get_discrete_state(self._latched).get_value()
         if latched[1] < 1:
             return None
@@ -126,7 +128,7 @@ class ValveDriver(LeafSystem):
 
     def _away_from_band(self, context, u: float, theta1_ref: float) -> bool:
         """Whether u moves the edge further out of the band around theta1_ref's edge."""
-        theta1 = self._joint.Eval(context)[0]
+        theta1 = self._joint.Eval(context).item(0)
         if not math.isfinite(theta1_ref):
             return False
         if self._lever_m * abs(theta1 - theta1_ref) <= self._band_m:
