@@ -219,10 +219,11 @@ class Delays:
 def _default_simulator() -> SimulatorConfig:
     # RK3 with error control: an implicit scheme needs the Jacobian, which Drake can only take
     # by finite differences through these Python systems. The 10 ms step cap keeps the 100 Hz
-    # logs. 5e-5 with the spool's rate scaled to order one (SpoolValve): the trench's edge within
-    # 7e-7 m of a tight reference in 4,336 steps (1e-4 with the rate in 1/s: 4e-7 m in 6,866;
-    # 1e-4 scaled: 1.4e-6 m in 3,772; docs/_incoming/t19-speed.md).
-    return SimulatorConfig(integration_scheme="runge_kutta3", accuracy=5e-5, max_step_size=0.01,
+    # logs. 3e-5 with the spool's rate scaled to order one (SpoolValve): the edge error is about
+    # proportional to the setting (trench: 7e-7 m of a tight reference at 5e-5 in 4,336 steps,
+    # 1.4e-6 m at 1e-4 in 3,772; the load scenario 1.03e-6 m at 5e-5), so 3e-5 keeps every
+    # shipped scenario under 1e-6 m with a margin (main: 1e-4, the rate in 1/s, 6,866 steps).
+    return SimulatorConfig(integration_scheme="runge_kutta3", accuracy=3e-5, max_step_size=0.01,
                            use_error_control=True)
 
 

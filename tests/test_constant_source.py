@@ -1,4 +1,4 @@
-"""ConstantSource (dozer_drake.systems.constant_source) and the machine's constant edge load:
+"""ConstantSource (dozer_drake.systems.plant) and the machine's constant edge load:
 a constant input's readers are computed once per run, not on every derivative evaluation."""
 
 import numpy as np
@@ -10,8 +10,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from dozer_drake.build.machine import (build_machine, edge_load_source, edge_load_trajectory,
                                        set_machine_initial_state)
 from dozer_drake.scenario import EdgeLoad, Scenario, TestLaw
-from dozer_drake.systems.constant_source import ConstantSource
-from dozer_drake.systems.plant import EdgeForceOnBlade
+from dozer_drake.systems.plant import ConstantSource, EdgeForceOnBlade
 
 
 def test_the_output_is_the_value_and_follows_the_parameter():

@@ -12,7 +12,10 @@ floor of a run), the plant's time (the machine subdiagram alone, simulated over 
 (wall - solves - plant: the controller's other systems, loggers and the framework), the
 plant's share of the run, and the new/old ratios; and the CPU times of the run's AdvanceTo and
 of the plant alone (process time: on a shared machine less disturbed by other jobs than wall
-time, which a waiting process also accrues).
+time, which a waiting process also accrues); the plant replay's derivative evaluations, the
+CPU time of one evaluation of the machine (`_evaluation_cost`) and, for this tree, of its C++
+part alone (the floor that Python systems cannot go below: MultibodyPlant, body drives,
+InverseDynamics).
 
 Accuracy: per shipped scenario, the valve command of a closed-loop run (this tree) replayed
 into the machine alone, simulated by this tree at the scenario's own integrator settings
@@ -134,9 +137,91 @@ def _machine_replay(name: str, commands: Path, out: Path | None, simulator: dict
             "evaluations": integrator.get_num_derivative_evaluations()}
 
 
+def _per_evaluation_us(diagram, context, evaluations: int = 3000) -> float:
+    """CPU time (us) of one CalcTimeDerivatives of `diagram` near `context`'s state: before
+    each, the time moves by 1 us and the continuous state by 1e-9 per element, so that every
+    cache entry is computed again, as in an integrator's stage (setting them included). The
+    best of three batches: the least disturbed by other jobs."""
+    import time
+
+    derivatives = diagram.AllocateTimeDerivatives()
+    t0, best = context.get_time(), float("inf")
+    x0 = context.get_continuous_state_vector().CopyToVector()
+    states = [x0 + 1e-9 * (i % 2) for i in range(2)]
+    for _ in range(3):
+        start = time.process_time()
+        for i in range(evaluations):
+            context.SetTime(t0 + 1e-6 * (i + 1))
+            context.SetContinuousState(states[i % 2])
+            diagram.CalcTimeDerivatives(context, derivatives)
+        best = min(best, (time.process_time() - start) / evaluations * 1e6)
+    return best
+
+
+def _evaluation_cost(name: str, floor: bool) -> dict:
+    """The CPU time of one derivative evaluation of the machine (its command inputs held
+    constant, at its initial state at t = 1 s) and, with floor, of its C++ part alone: the
+    MultibodyPlant with its body drives (`body_drive`, InverseDynamics' gravity compensation),
+    the body-motion source and a constant arm torque in place of the hydraulics, i.e. what the
+    machine would cost with every Python system free."""
+    import numpy as np
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from dozer_drake.build.machine import build_machine, set_machine_initial_state
+
+    scenario = _load(name, None, None)
+    builder = DiagramBuilder()
+    machine = builder.AddNamedSystem("machine", build_machine(scenario))
+    for port, value in (("valve_command", [0.1]), ("command_stamp", [1.0, 0.5]),
+                        ("command_reference", [np.nan, 0.0])):
+        source = builder.AddSystem(ConstantVectorSource(value))
+        builder.Connect(source.get_output_port(), machine.GetInputPort(port))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    set_machine_initial_state(machine, machine.GetMyMutableContextFromRoot(context), scenario)
+    context.SetTime(1.0)
+    result = {"machine_us": _per_evaluation_us(diagram, context)}
+    if floor:
+        result["cpp_floor_us"] = _cpp_floor_us(scenario)
+    return result
+
+
+def _cpp_floor_us(scenario) -> float:
+    """`_evaluation_cost`'s C++ part alone (this tree's APIs: build.machine, systems.plant)."""
+    import numpy as np
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from dozer_drake.build.machine import body_motion_source
+    from dozer_drake.systems.plant import (add_dozer_plant, body_drive, named_state,
+                                           set_arm_mass_properties)
+
+    builder = DiagramBuilder()
+    plant, _ = add_dozer_plant(builder, body_drives=True)
+    arm_context = plant.CreateDefaultContext()
+    set_arm_mass_properties(plant, arm_context, scenario.plant.arm)
+    motion = builder.AddSystem(body_motion_source(scenario))
+    drive = builder.AddSystem(body_drive(plant, arm_context))
+    torque = builder.AddSystem(ConstantVectorSource(np.zeros(plant.num_velocities())))
+    builder.Connect(motion.GetOutputPort("state"), drive.GetInputPort("desired_state"))
+    builder.Connect(plant.get_state_output_port(), drive.GetInputPort("plant_state"))
+    builder.Connect(drive.GetOutputPort("actuation"), plant.get_actuation_input_port())
+    builder.Connect(torque.get_output_port(), plant.get_applied_generalized_force_input_port())
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    set_arm_mass_properties(plant, plant_context, scenario.plant.arm)
+    plant.SetPositionsAndVelocities(plant_context, named_state(plant, [0.0, 0.0, 0.0, 0.05],
+                                                               [1.0, 0.0, 0.0, 0.0]))
+    context.SetTime(1.0)
+    return _per_evaluation_us(diagram, context)
+
+
 def worker(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="speed --worker")
-    parser.add_argument("job", choices=("closed_loop", "replay"))
+    parser.add_argument("job", choices=("closed_loop", "replay", "evaluation"))
+    parser.add_argument("--floor", action="store_true", help="evaluation: the C++ floor too")
     parser.add_argument("--scenario", required=True)
     parser.add_argument("--solver")
     parser.add_argument("--commands", type=Path)
@@ -149,6 +234,8 @@ def worker(argv: list[str]) -> None:
         os.sched_setaffinity(0, {args.core})
     if args.job == "closed_loop":
         result = _closed_loop(args.scenario, args.solver, args.out, args.no_deadline)
+    elif args.job == "evaluation":
+        result = _evaluation_cost(args.scenario, args.floor)
     else:
         result = _machine_replay(args.scenario, args.commands, args.out, args.simulator)
     print("RESULT " + json.dumps(result))
@@ -175,6 +262,7 @@ def _speed_once(tree: Path, name: str, solver: str, core: int, folder: Path) -> 
     plant = _run(tree, "replay", "--scenario", name, "--commands", str(commands), "--core",
                  str(core))
     run["plant_s"], run["plant_cpu_s"] = plant["wall_s"], plant["cpu_s"]
+    run["evaluations"] = plant.get("evaluations", float("nan"))
     run["rest_s"] = run["wall_s"] - run["solves_s"] - run["plant_s"]
     run["realtime_factor"] = run["duration_s"] / run["wall_s"]
     run["plant_share"] = run["plant_s"] / run["wall_s"]
@@ -188,7 +276,8 @@ COLUMNS = (("wall_s", "wall s", "{:.2f}"), ("realtime_factor", "RTF", "{:.1f}"),
            ("rest_s", "rest s", "{:.2f}"), ("plant_share", "plant share", "{:.2f}"),
            ("cpu_s", "cpu s", "{:.2f}"), ("plant_cpu_s", "plant cpu s", "{:.2f}"),
            ("plant_cpu_share", "cpu share", "{:.2f}"),
-           ("steps", "steps", "{:.0f}"), ("max_world_error_m", "max err mm", "{:.4f}"))
+           ("steps", "steps", "{:.0f}"), ("evaluations", "evals", "{:.0f}"),
+           ("machine_us", "us / eval", "{:.1f}"), ("max_world_error_m", "max err mm", "{:.4f}"))
 
 
 def speed(baseline: Path, repeats: int, core: int) -> list[dict]:
@@ -199,10 +288,13 @@ def speed(baseline: Path, repeats: int, core: int) -> list[dict]:
             for _ in range(repeats):
                 for label, tree in (("new", THIS_TREE), ("old", baseline)):
                     runs[label].append(_speed_once(tree, name, solver, core, Path(tmp)))
-            for label in ("new", "old"):
-                row = {"config": f"{name} {solver}", "tree": label}
+            for label, tree in (("new", THIS_TREE), ("old", baseline)):
+                cost = _run(tree, "evaluation", "--scenario", name, "--core", str(core),
+                            *(["--floor"] if label == "new" else []))
+                row = {"config": f"{name} {solver}", "tree": label, **cost}
                 for key, *_ in COLUMNS:
-                    row[key] = statistics.median(run[key] for run in runs[label])
+                    if key not in cost:
+                        row[key] = statistics.median(run[key] for run in runs[label])
                 rows.append(row)
     return rows
 
@@ -215,7 +307,14 @@ def print_speed(rows: list[dict]) -> None:
         print(f"{row['config']:<14}{row['tree']:<6}" + "".join(
             f"{fmt.format(row[key] * scale.get(key, 1.0)):>12}" for key, _, fmt in COLUMNS))
     print()
-    print("new/old ratios (medians, same run):")
+    for row in rows:
+        if "cpp_floor_us" in row:
+            print(f"{row['config']} ({row['tree']}): C++ floor {row['cpp_floor_us']:.1f} us per "
+                  f"evaluation (MultibodyPlant + body drives + InverseDynamics, no Python "
+                  f"system), {row['cpp_floor_us'] * row['evaluations'] / 1e6:.2f} s CPU at "
+                  f"the run's {row['evaluations']:.0f} evaluations; the machine "
+                  f"{row['machine_us']:.1f} us")
+    print("\nnew/old ratios (medians, same run):")
     for config in dict.fromkeys(row["config"] for row in rows):
         new, old = (next(r for r in rows if r["config"] == config and r["tree"] == t)
                     for t in ("new", "old"))

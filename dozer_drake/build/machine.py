@@ -25,10 +25,10 @@ from dozer_drake.build.scenario_physics import (
 from dozer_drake.model import physics
 from dozer_drake.scenario import EdgeLoad, Scenario
 from dozer_drake.systems.body_motion import BodyMotionSource
-from dozer_drake.systems.constant_source import ConstantSource
 from dozer_drake.systems.hydraulics import CylinderHydraulics
 from dozer_drake.systems.plant import (
     BladeEdgeSensor,
+    ConstantSource,
     EdgeForceOnBlade,
     EdgeForceToGeneralized,
     add_dozer_plant,

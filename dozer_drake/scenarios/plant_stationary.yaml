@@ -14,8 +14,10 @@ test_law:
 # The test law's joint steps move the blade fast: at the default accuracy (1e-4) RK3 misses a
 # runge_kutta5 1e-9 reference by 1.9e-6 m of edge, at 3e-5 by 5.8e-7 m (1.5x the steps), inside
 # the plant-accuracy bound of 1e-6 m (`python -m dozer_drake.apps.speed --accuracy`).
+# With the spool's rate scaled to order one (SpoolValve, fewer steps at a setting) 3e-5 gave
+# 1.3e-6 m; 1.5e-5 (the error about proportional to the setting).
 simulator:
   integration_scheme: runge_kutta3
-  accuracy: 3.0e-5
+  accuracy: 1.5e-5
   max_step_size: 0.01
   use_error_control: true
