@@ -22,8 +22,9 @@ class SpoolValve(LeafSystem):
     Continuous state: [x_v, x_v_dot / natural_frequency_rad_s], default zero (valve centred);
     set it with `set_spool`. The rate is held in units of the natural frequency so that both
     states are of order one: Drake's error control is absolute per state, and x_v_dot in 1/s
-    (up to ~60 at 10 Hz) set the step size of the whole machine (1.8x the steps of the scaled
-    state at the same accuracy, for no better edge), as pressures in Pa would.
+    (up to ~60 at 10 Hz) set the step size of the whole machine, as pressures in Pa would:
+    the trench took 6,866 steps for 4.2e-7 m of edge accuracy, 4,775 with the scaled rate
+    (at accuracy 3e-5 instead of 1e-4; docs/_incoming/t19-speed.md).
     """
 
     def __init__(self, params: ValveParams):
