@@ -161,6 +161,30 @@ class GnssParams:
 
 
 @dataclass
+class AccelerometerParams:
+    """The chassis IMU's free vertical acceleration: the world-frame acceleration its strapdown
+    integration reports with gravity removed (Xsens's "free acceleration" output), sampled with
+    the machine's other sensors (SensorParams.sample_period_s, the bus delay). A machine-control
+    kit's estimator reads it with the world-frame sensors: a laser or GNSS fixes the body's
+    elevation every 0.1 s, the accelerometer carries it (and its rate) between them. The chassis
+    pitch and pitch rate are the same IMU's (BodySensorParams)."""
+
+    noise_m_s2: float = 6.8e-3
+    """Standard deviation per sample (m/s^2): 0.0068 m/s^2, Xsens's measurement of an MTi lying
+    still at 100 Hz output ("RMS noise of accelerometers and gyroscopes", Xsens knowledge
+    base; the MTi-300 datasheet's noise density is 60 ug/sqrt(Hz))."""
+    bias_m_s2: float = 1.0e-3
+    """Constant bias of the vertical channel (m/s^2): 0.1 mg, the residual of an installation
+    calibration (the MTi-300's in-run bias stability is 15 ug, its turn-on bias larger)."""
+
+    def __post_init__(self):
+        _non_negative(self, "noise_m_s2")
+        _require(math.isfinite(self.bias_m_s2) and abs(self.bias_m_s2) <= 0.5,
+                 "AccelerometerParams.bias_m_s2", "a bias in [-0.5, 0.5] m/s^2",
+                 self.bias_m_s2)
+
+
+@dataclass
 class EkfSettings:
     """The extended Kalman filter (`systems.estimator.BladeStateEkf`): its process noise and its
     priors. The measurement noise is the sensors' own settings (SensorParams, the laser's, the
@@ -176,6 +200,18 @@ class EkfSettings:
     """Random walk of the pitch offset (rad / sqrt(s)): the mounting settles slowly."""
     gyro_bias_walk_rad_s_sqrt_s: float = 1.0e-6
     """Random walk of each gyro's bias (rad/s / sqrt(s))."""
+    accelerometer_bias_prior_m_s2: float = 2.0e-3
+    """Prior standard deviation of the vertical accelerometer's bias (m/s^2): twice
+    AccelerometerParams.bias_m_s2's default."""
+    accelerometer_bias_walk_m_s2_sqrt_s: float = 1.0e-5
+    """Random walk of the accelerometer's bias (m/s^2 / sqrt(s)): the MTi-300's 15 ug in-run
+    bias stability reached in about 15 s."""
+    reads_acceleration: bool = True
+    """With a world-frame suite (and reads_body_elevation False), drive the body's elevation by
+    the chassis IMU's vertical acceleration (AccelerometerParams) and estimate its bias; False:
+    a constant-velocity model driven by white acceleration
+    (body_acceleration_m_s2_sqrt_hz), which leaves the body's vertical rate to the 10 Hz
+    world sensors (a rate error of about 20 mm/s with the laser)."""
     body_acceleration_m_s2_sqrt_hz: float = 0.05
     """White vertical acceleration of the body (m/s^2 / sqrt(Hz)): the constant-velocity model's
     process noise for the body's elevation. An acceleration A held over a sample h changes the
@@ -210,7 +246,8 @@ class EkfSettings:
 
     def __post_init__(self):
         _non_negative(self, "pitch_offset_prior_rad", "gyro_bias_prior_rad_s",
-                      "pitch_offset_walk_rad_sqrt_s", "gyro_bias_walk_rad_s_sqrt_s")
+                      "pitch_offset_walk_rad_sqrt_s", "gyro_bias_walk_rad_s_sqrt_s",
+                      "accelerometer_bias_prior_m_s2", "accelerometer_bias_walk_m_s2_sqrt_s")
         _positive(self, "body_acceleration_m_s2_sqrt_hz", "pitch_acceleration_rad_s2_sqrt_hz",
                   "joint_acceleration_rad_s2_sqrt_hz")
         _require(0.9 < self.gate_probability < 1.0, "EkfSettings.gate_probability",
@@ -235,6 +272,7 @@ class Sensing:
     NMPC)."""
     laser: LaserReceiverParams = field(default_factory=LaserReceiverParams)
     gnss: GnssParams = field(default_factory=GnssParams)
+    accelerometer: AccelerometerParams = field(default_factory=AccelerometerParams)
     ekf: EkfSettings = field(default_factory=EkfSettings)
 
     def __post_init__(self):
@@ -252,3 +290,9 @@ class Sensing:
 
     def has(self, part: str) -> bool:
         return part in self.parts()
+
+    def reads_acceleration(self) -> bool:
+        """Whether the EKF reads the chassis IMU's vertical acceleration (a world-frame suite,
+        the body's elevation left to it, EkfSettings.reads_acceleration)."""
+        return (self.estimator == "ekf" and bool(self.parts())
+                and not self.ekf.reads_body_elevation and self.ekf.reads_acceleration)

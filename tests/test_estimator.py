@@ -22,7 +22,7 @@ GNSS = ekf.WorldSensorModel("gnss_blade", "gnss", (3.05, 2.6),
                             (0.008**2, 0.014**2, 0.3**2, 0.3**2), mount="arm", antennas=2)
 ACCELERATION = {"z": 0.05, "pitch": 0.05, "theta1": 0.3}
 WALKS = {"pitch_offset": 1e-5, "gyro_bias": 1e-5, "joint_gyro_bias": 1e-5}
-X0_STD = np.array([0.05, 1.7e-4, 0.05, 8.6e-4, 8.7e-4, 1e-4, 1.2e-4, 8.6e-4, 1e-4])
+X0_STD = np.array([0.05, 1.7e-4, 0.05, 8.6e-4, 8.7e-4, 1e-4, 1.2e-4, 8.6e-4, 1e-4, 2e-3])
 X_BODY = 1.0
 
 
@@ -189,7 +189,10 @@ ZERO = {"sensors.enabled": True, "sensors.joint.angle_resolution_rad": 0.0,
         "sensing.ekf.pitch_offset_walk_rad_sqrt_s": 0.0,
         "sensing.ekf.gyro_bias_walk_rad_s_sqrt_s": 0.0, "sensing.laser.noise_m": 0.0,
         "sensing.laser.resolution_m": 0.0, "sensing.gnss.white_noise_m": "[0.0, 0.0]",
-        "sensing.gnss.multipath_m": "[0.0, 0.0]", "nmpc.timing.deadline_ms": "inf",
+        "sensing.gnss.multipath_m": "[0.0, 0.0]", "sensing.accelerometer.noise_m_s2": 0.0,
+        "sensing.accelerometer.bias_m_s2": 0.0,
+        "sensing.ekf.accelerometer_bias_prior_m_s2": 0.0,
+        "sensing.ekf.accelerometer_bias_walk_m_s2_sqrt_s": 0.0, "nmpc.timing.deadline_ms": "inf",
         "duration_s": 1.5}
 """Every sensor's noise, bias and quantum zero, and the filter told so."""
 
@@ -217,7 +220,7 @@ def test_with_every_noise_zero_the_estimate_is_the_truth(suite, tmp_path):
     for index, truth in ((ekf.Z, pose[:, 1]), (ekf.PITCH, pose[:, 2]),
                          (ekf.THETA, joint[:, 0]), (ekf.THETA_DOT, joint[:, 1])):
         np.testing.assert_allclose(estimate[:, index], truth, rtol=0, atol=1e-9)
-    for index in (ekf.OFFSET, ekf.GYRO_BIAS, ekf.JOINT_BIAS):
+    for index in (ekf.OFFSET, ekf.GYRO_BIAS, ekf.JOINT_BIAS, ekf.ACCELERATION_BIAS):
         np.testing.assert_allclose(estimate[:, index], 0.0, atol=1e-9)
     covariance = logs["estimate_covariance"].reshape(-1, ekf.N, ekf.N)
     assert np.all(np.diagonal(covariance, axis1=1, axis2=2) >= 0)
@@ -270,3 +273,50 @@ def test_the_machines_own_sensors_are_not_gated():
     imu[ekf.IMU.index("theta1")] = 50 * 1.2e-4
     moved = ekf.advance(model, memory, imu, [])
     assert moved.rejected == 0 and moved.steps[-1].x[ekf.THETA] > 1e-4
+
+
+def test_the_vertical_acceleration_carries_the_elevation_and_its_rate():
+    """The body under a constant acceleration a0, read with a bias b the filter knows: the
+    trapezoid of the readings is exact, so z = a0 t^2 / 2 and z_dot = a0 t (hand-derived);
+    the rate's variance grows by h^2 s_a^2 per sample (no other noise on it); a bias the
+    filter does not know leaves z off by b t^2 / 2."""
+    s_a, a0, b, steps = 6.8e-3, 0.3, 2e-3, 100
+    model = ekf.make_ekf_model(ARM, H, IMU_STD, (), ACCELERATION, WALKS, 0.9999, 0.2,
+                               acceleration_std=s_a)
+    assert model.reads_acceleration
+    imu = np.zeros(len(ekf.IMU))
+    imu[ekf.Z_DDOT] = a0 + b
+    P0 = np.diag(X0_STD**2)
+    P0[[ekf.Z, ekf.Z_DOT, ekf.ACCELERATION_BIAS], [ekf.Z, ekf.Z_DOT, ekf.ACCELERATION_BIAS]] = 0
+    for known_bias, z_expected in ((b, 0.5 * a0 * (steps * H) ** 2),
+                                   (0.0, 0.5 * (a0 + b) * (steps * H) ** 2)):
+        x0 = np.zeros(ekf.N)
+        x0[ekf.ACCELERATION_BIAS] = known_bias
+        memory = ekf.initial_memory(model, 0, x0, P0, imu)
+        for _ in range(steps):
+            memory = ekf.advance(model, memory, imu, [])
+        step = memory.steps[-1]
+        assert step.x[ekf.Z] == pytest.approx(z_expected, abs=1e-12)
+        assert step.x[ekf.Z_DOT] == pytest.approx((a0 + b - known_bias) * steps * H,
+                                                  abs=1e-12)
+        assert step.P[ekf.Z_DOT, ekf.Z_DOT] == pytest.approx(steps * H**2 * s_a**2,
+                                                             rel=1e-9)
+
+
+def test_the_accelerometer_is_read_with_a_world_suite_only():
+    scenario = with_overrides(load_scenario("stationary"), {
+        "sensors.enabled": True, "sensing.suite": "laser", "sensing.estimator": "ekf"})
+    assert ekf_model(scenario)[0].reads_acceleration
+    for change in ({"sensing.suite": "imu_only"}, {"sensing.ekf.reads_body_elevation": True},
+                   {"sensing.ekf.reads_acceleration": False}):
+        assert not ekf_model(with_overrides(scenario, change))[0].reads_acceleration
+    # The machine carries the accelerometer exactly when the filter reads it, with its settings.
+    from dozer_drake.build.machine import build_machine
+    from dozer_drake.build.world_sensing import ACCELEROMETER
+    from dozer_drake.build.lookup import find_system
+
+    machine = build_machine(scenario)
+    sensor = find_system(machine, ACCELEROMETER)
+    assert sensor.noise_std[0] == 6.8e-3 and sensor.bias[0] == 1e-3
+    assert not build_machine(with_overrides(scenario, {"sensing.suite": "imu_only"})
+                             ).HasSubsystemNamed(ACCELEROMETER)

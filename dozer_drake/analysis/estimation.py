@@ -71,6 +71,8 @@ def estimation_series(result: SimulationResult) -> dict[str, np.ndarray] | None:
     truth = np.zeros_like(estimate)
     truth[:, ekf.Z], truth[:, ekf.PITCH] = pose_then[:, 1], pose_then[:, 2]
     truth[:, ekf.OFFSET] = scenario.sensors.body.pitch_bias_rad
+    if scenario.sensing.reads_acceleration():
+        truth[:, ekf.ACCELERATION_BIAS] = scenario.sensing.accelerometer.bias_m_s2
     truth[:, ekf.THETA], truth[:, ekf.THETA_DOT] = joint_then[:, 0], joint_then[:, 1]
     error = estimate - truth
     sub = error[:, _SUBSET]

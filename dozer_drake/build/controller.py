@@ -48,7 +48,7 @@ in the order they are initialised: each reads the one before."""
 
 
 INPUTS = ("joint", "pressures", "body_pose", "body_velocity", "spool", "body_acceleration",
-          "ground", "laser", "gnss_blade", "gnss_cab")
+          "ground", "laser", "gnss_blade", "gnss_cab", "vertical_acceleration")
 """The controller's input ports, in their order (each only when the controller reads it)."""
 
 
@@ -110,6 +110,8 @@ def build_controller(scenario: Scenario) -> Diagram:
         "terrain".
       laser, gnss_blade, gnss_cab: the world sensors' messages; with sensing.estimator "ekf"
         and the suite naming them.
+      vertical_acceleration: the chassis IMU's [z_ddot] (m/s^2), when the EKF reads it
+        (`Sensing.reads_acceleration`).
     Output ports:
       valve_command: the valve command u in [-1, 1] (held between the NMPC's samples).
       command_stamp: [sequence, time (s)] of the latest sample (`CommandStamp`).

@@ -20,6 +20,11 @@ ESTIMATOR = "state_estimator"
 INITIAL_ELEVATION_STD_M = 0.05
 """Prior standard deviation of the body's elevation and its rate (m, m/s) when no sensor of the
 machine reads them directly (a world-frame suite): the first world measurements fix them."""
+INITIAL_RATE_STD_M_S = 0.005
+"""Prior standard deviation of the body's vertical rate (m/s) when the filter integrates the
+vertical acceleration: the machine starts standing on its tracks (few mm/s at most), and with
+the accelerometer carrying the rate, a wide prior would let the first laser readings' noise
+into it."""
 
 
 def ekf_model(scenario: Scenario) -> tuple[ekf.EkfModel, np.ndarray]:
@@ -62,25 +67,30 @@ def ekf_model(scenario: Scenario) -> tuple[ekf.EkfModel, np.ndarray]:
          "theta1": settings.joint_acceleration_rad_s2_sqrt_hz},
         {"pitch_offset": settings.pitch_offset_walk_rad_sqrt_s,
          "gyro_bias": settings.gyro_bias_walk_rad_s_sqrt_s,
-         "joint_gyro_bias": settings.gyro_bias_walk_rad_s_sqrt_s},
-        settings.gate_probability, settings.history_s)
+         "joint_gyro_bias": settings.gyro_bias_walk_rad_s_sqrt_s,
+         "acceleration_bias": settings.accelerometer_bias_walk_m_s2_sqrt_s},
+        settings.gate_probability, settings.history_s,
+        sensing.accelerometer.noise_m_s2 if sensing.reads_acceleration() else None)
     elevation_std = INITIAL_ELEVATION_STD_M if world_suite else body.position_noise_m
     x0_std = np.array([elevation_std, body.pitch_noise_rad,
-                       INITIAL_ELEVATION_STD_M if world_suite else 0.0,
+                       (INITIAL_RATE_STD_M_S if sensing.reads_acceleration()
+                        else INITIAL_ELEVATION_STD_M) if world_suite else 0.0,
                        body.pitch_rate_noise_rad_s, settings.pitch_offset_prior_rad,
                        settings.gyro_bias_prior_rad_s, angle_std, joint.rate_noise_rad_s,
-                       settings.gyro_bias_prior_rad_s])
+                       settings.gyro_bias_prior_rad_s, settings.accelerometer_bias_prior_m_s2])
     return model, ekf.measured_prior(np.maximum(x0_std, math.sqrt(ekf.VARIANCE_FLOOR)))
 
 
 def add_state_estimator(builder: DiagramBuilder, scenario: Scenario, inputs) -> BladeStateEkf:
     """The EKF ("state_estimator") on the controller's inputs (`build.controller._Inputs`): it
-    reads joint, body_pose, body_velocity and the suite's world sensors, and every later reader
-    of joint, body_pose and body_velocity reads its estimate instead."""
+    reads joint, body_pose, body_velocity, the suite's world sensors and (when its model reads
+    it) the vertical acceleration, and every later reader of joint, body_pose and body_velocity
+    reads its estimate instead."""
     model, P0 = ekf_model(scenario)
     estimator = builder.AddNamedSystem(ESTIMATOR, BladeStateEkf(
         model, P0, scenario.measurement_delay_steps()))
-    for name in ("joint", "body_pose", "body_velocity") + tuple(s.name for s in model.world):
+    read = ("joint", "body_pose", "body_velocity") + tuple(s.name for s in model.world)
+    for name in read + (("vertical_acceleration",) if model.reads_acceleration else ()):
         inputs.connect(name, estimator.GetInputPort(name))
     for name in ("joint", "body_pose", "body_velocity"):
         inputs.replace(name, estimator.GetOutputPort(name))

@@ -133,6 +133,9 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
       spool: [x_v (normalised), x_v_dot (1/s)]; only when `SensorParams.reads_spool`.
       laser, gnss_blade, gnss_cab: the world sensors' time-stamped messages, each when
         scenario.sensing.suite names it (`build.world_sensing.add_world_sensors`).
+      vertical_acceleration: the chassis IMU's vertical acceleration [z_ddot] (m/s^2),
+        sampled, noisy and delayed (sensing.accelerometer), when the EKF reads it
+        (`Sensing.reads_acceleration`).
       body_acceleration: [x_ddot (m/s^2), z_ddot (m/s^2), pitch_ddot (rad/s^2)], exact (no
         accelerometer model).
       ground: the cut ground's heights on the terrain's grid (m), exact; only with
@@ -231,7 +234,8 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
         "body_velocity": body_motion.GetOutputPort("velocity"),
         "spool": valve.GetOutputPort("spool")})
     sensed |= add_world_sensors(builder, scenario, body_pose.get_output_port(),
-                                joint_state.get_output_port())
+                                joint_state.get_output_port(),
+                                body_motion.GetOutputPort("acceleration"))
     for name, port in sensed.items():
         builder.ExportOutput(port, name)
     builder.ExportOutput(body_motion.GetOutputPort("acceleration"), "body_acceleration")
@@ -324,7 +328,7 @@ def set_machine_initial_state(machine: Diagram, context: Context, scenario: Scen
                                          applied_torque=load_torque)
     hydraulics, hydraulics_context = system_and_context("hydraulics")
     hydraulics.set_pressures(hydraulics_context, p_a, p_b)
-    for name in SENSED_SIGNALS:
+    for name in SENSED_SIGNALS + ("vertical_acceleration",):
         if machine.HasSubsystemNamed(f"{name}_sensor"):
             sensor, sensor_context = system_and_context(f"{name}_sensor")
             sensor.initialize(sensor_context)

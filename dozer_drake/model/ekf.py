@@ -5,11 +5,16 @@ measurement at the time it was taken.
 
 State (`STATE`), all in the world or the joint: the body's elevation z and pitch phi with their
 rates, the chassis IMU's pitch offset b_phi, the chassis gyro's bias b_g, the joint angle theta1
-with its rate and the push-arm gyro's bias b_j. Process, once per sample period h:
+with its rate, the push-arm gyro's bias b_j and the chassis accelerometer's vertical bias b_a.
+Process, once per sample period h:
 
-    [z, z_dot], [phi, phi_dot], [theta1, theta1_dot]: constant velocity driven by white
-        acceleration (spectral density q^2: Q = q^2 [[h^3/3, h^2/2], [h^2/2, h]]);
-    b_phi, b_g, b_j: random walks (Q = w^2 h).
+    [phi, phi_dot], [theta1, theta1_dot]: constant velocity driven by white acceleration
+        (spectral density q^2: Q = q^2 [[h^3/3, h^2/2], [h^2/2, h]]);
+    [z, z_dot]: the same, or, when the filter reads the chassis IMU's vertical acceleration
+        a (`EkfModel.reads_acceleration`), driven by it: z_dot += h (a - b_a),
+        z += h z_dot + h^2/2 (a - b_a), a the mean of the two samples' readings, with
+        Q = s_a^2 [[h^4/4, h^3/2], [h^3/2, h^2]] for the reading's noise s_a;
+    b_phi, b_g, b_j, b_a: random walks (Q = w^2 h).
 
 Measurements (every noise from the sensors' own settings):
 
@@ -41,13 +46,17 @@ from dozer_drake.model import measurements
 from dozer_drake.parameters import ArmParams
 
 STATE = ("z", "pitch", "z_dot", "pitch_dot", "pitch_offset", "gyro_bias", "theta1",
-         "theta1_dot", "joint_gyro_bias")
-"""The filter's state, in its order (m, rad, m/s, rad/s, rad, rad/s, rad, rad/s, rad/s)."""
-Z, PITCH, Z_DOT, PITCH_DOT, OFFSET, GYRO_BIAS, THETA, THETA_DOT, JOINT_BIAS = range(len(STATE))
+         "theta1_dot", "joint_gyro_bias", "acceleration_bias")
+"""The filter's state, in its order (m, rad, m/s, rad/s, rad, rad/s, rad, rad/s, rad/s,
+m/s^2)."""
+(Z, PITCH, Z_DOT, PITCH_DOT, OFFSET, GYRO_BIAS, THETA, THETA_DOT, JOINT_BIAS,
+ ACCELERATION_BIAS) = range(len(STATE))
 N = len(STATE)
 
-IMU = ("x", "z", "pitch", "x_dot", "z_dot", "pitch_rate", "theta1", "theta1_rate")
-"""What the machine's own sensors deliver each sample: body_pose, body_velocity, joint."""
+IMU = ("x", "z", "pitch", "x_dot", "z_dot", "pitch_rate", "theta1", "theta1_rate", "z_ddot")
+"""What the machine's own sensors deliver each sample: body_pose, body_velocity, joint and
+(when read) the chassis IMU's vertical acceleration."""
+Z_DDOT = IMU.index("z_ddot")
 
 VARIANCE_FLOOR = 1e-16
 """Least measurement variance (a sensor set noise-free still leaves S invertible)."""
@@ -114,13 +123,19 @@ class EkfModel:
     gate: float
     """Chi-square quantile of one degree of freedom beyond which a scalar update is refused."""
     history_steps: int
+    reads_acceleration: bool = False
+    """The body's elevation driven by the IMU's z_ddot (F couples the bias b_a in); False:
+    constant velocity, b_a left at its prior."""
 
 
 def make_ekf_model(arm: ArmParams, h: float, imu_std: dict, world, acceleration: dict,
-                   walks: dict, gate_probability: float, history_s: float) -> EkfModel:
+                   walks: dict, gate_probability: float, history_s: float,
+                   acceleration_std: float | None = None) -> EkfModel:
     """The filter's model: imu_std per IMU channel (rad, m, ...: None = not read), world
     sensors (each a `WorldSensorModel`), white accelerations {"z", "pitch", "theta1"} and random
-    walks {"pitch_offset", "gyro_bias", "joint_gyro_bias"} (per sqrt(s))."""
+    walks {"pitch_offset", "gyro_bias", "joint_gyro_bias", "acceleration_bias" (optional)}
+    (per sqrt(s)). acceleration_std: the vertical accelerometer's noise per sample (m/s^2),
+    which then drives [z, z_dot] in place of acceleration["z"]; None: not read."""
     F = np.eye(N)
     Q = np.zeros((N, N))
     for position, rate, name in ((Z, Z_DOT, "z"), (PITCH, PITCH_DOT, "pitch"),
@@ -128,14 +143,33 @@ def make_ekf_model(arm: ArmParams, h: float, imu_std: dict, world, acceleration:
         F[position, rate] = h
         Q[np.ix_([position, rate], [position, rate])] = constant_velocity_noise(
             acceleration[name], h)
+    reads_acceleration = acceleration_std is not None
+    if reads_acceleration:
+        gain = np.array([h**2 / 2, h])  # [z, z_dot] per unit of acceleration over one sample
+        F[[Z, Z_DOT], ACCELERATION_BIAS] = -gain
+        Q[np.ix_([Z, Z_DOT], [Z, Z_DOT])] = acceleration_std**2 * np.outer(gain, gain)
     for index, name in ((OFFSET, "pitch_offset"), (GYRO_BIAS, "gyro_bias"),
-                        (JOINT_BIAS, "joint_gyro_bias")):
-        Q[index, index] = walks[name] ** 2 * h
+                        (JOINT_BIAS, "joint_gyro_bias"),
+                        (ACCELERATION_BIAS, "acceleration_bias")):
+        if index != ACCELERATION_BIAS or reads_acceleration:
+            Q[index, index] = walks.get(name, 0.0) ** 2 * h
     variance = {name: max(std**2, VARIANCE_FLOOR) for name, std in imu_std.items()
                 if std is not None}
     gate = NormalDist().inv_cdf(0.5 + gate_probability / 2) ** 2  # chi-square, 1 dof
     return EkfModel(arm, float(h), F, Q, variance, tuple(world), gate,
-                    max(1, math.ceil(history_s / h - 1e-9)))
+                    max(1, math.ceil(history_s / h - 1e-9)), reads_acceleration)
+
+
+def predict(model: EkfModel, x: np.ndarray, imu_before: np.ndarray,
+            imu: np.ndarray) -> np.ndarray:
+    """The state one sample later: F x, plus, when the model reads it, the IMU's vertical
+    acceleration over the sample (the mean of its two readings: a trapezoid)."""
+    x = model.F @ x
+    if model.reads_acceleration:
+        a = 0.5 * (imu_before[Z_DDOT] + imu[Z_DDOT])
+        x[Z] += 0.5 * model.h**2 * a
+        x[Z_DOT] += model.h * a
+    return x
 
 
 # IMU channels: measured value's index in the IMU vector -> (state rows of H with their
@@ -259,7 +293,7 @@ def _apply(model: EkfModel, x, P, imu: np.ndarray, world) -> tuple:
 
 
 def _step(model: EkfModel, previous: Step, index: int, imu: np.ndarray, world) -> tuple:
-    x = model.F @ previous.x
+    x = predict(model, previous.x, previous.imu, imu)
     P = model.F @ previous.P @ model.F.T + model.Q
     x, P, rejected = _apply(model, x, P, imu, world)
     return Step(index, x, 0.5 * (P + P.T), imu, tuple(world)), rejected

@@ -25,6 +25,8 @@ class BladeStateEkf(LeafSystem):
       body_velocity: measured body [x_dot (m/s), z_dot (m/s), pitch_dot (rad/s)].
       one port per world sensor of the model, by its name (laser: [stamp, height, valid];
         gnss_blade, gnss_cab: [stamp, (x, z, fixed) per antenna]).
+      vertical_acceleration: the chassis IMU's [z_ddot] (m/s^2), when the model reads it
+        (`model.ekf.EkfModel.reads_acceleration`).
     Output ports:
       joint: estimated [theta1, theta1_dot].
       body_pose: [x as measured, estimated z, estimated pitch].
@@ -45,6 +47,8 @@ class BladeStateEkf(LeafSystem):
         self._world = [self.DeclareVectorInputPort(
             sensor.name, 1 + (2 if sensor.kind == "laser" else 3 * sensor.antennas))
             for sensor in model.world]
+        self._acceleration = (self.DeclareVectorInputPort("vertical_acceleration", 1)
+                              if model.reads_acceleration else None)
         self._memory_index = self.DeclareAbstractState(AbstractValue.Make(
             ekf.initial_memory(model, self._first_index, np.zeros(ekf.N), np.eye(ekf.N),
                                np.zeros(len(ekf.IMU)))))
@@ -63,8 +67,10 @@ class BladeStateEkf(LeafSystem):
         return self._model
 
     def _imu(self, context) -> np.ndarray:
+        acceleration = (self._acceleration.Eval(context) if self._acceleration is not None
+                        else [0.0])
         return np.concatenate([self._pose.Eval(context), self._velocity.Eval(context),
-                               self._joint.Eval(context)])
+                               self._joint.Eval(context), acceleration])
 
     def initialize(self, context) -> None:
         """The prior at what the sensors read now, covariance P0: the pitch offset and the gyro

@@ -20,7 +20,8 @@ class ReferencePreviewer(LeafSystem):
     compared with.
 
     With delay compensation (measurement_age_s, dead_time_s) the references are those at
-    t0 + dead time + k Ts, for body poses predicted from the measurement's time.
+    t0 + dead time + k Ts, for body poses predicted from the measurement's time, and
+    reference_now is the one at t0 for the body pose predicted over the measurement's age.
 
     In the space domain the desired elevation is taken at the edge's predicted world x, computed
     from the predicted body pose with the blade's current pose in the body frame (the paper's
@@ -32,8 +33,9 @@ class ReferencePreviewer(LeafSystem):
       joint_state: [theta1 (rad), theta1_dot (rad/s)].
     Output ports:
       preview: theta1_ref at t0 + k Ts, k = 1..Np (rad).
-      reference_now: [theta1_ref at t0 for the measured body pose (rad), desired edge
-        elevation at t0 (m)], for logging and plots.
+      reference_now: [theta1_ref at t0 for the measured body pose, predicted to t0 over the
+        measurement's age when compensating (rad), desired edge elevation at t0 (m)], for
+        logging and plots.
       horizon_end_pose: the body pose [x, z, pitch] predicted for t0 + Np Ts, to measure the
         preview's body-motion prediction against what happened.
     """
@@ -49,6 +51,7 @@ class ReferencePreviewer(LeafSystem):
         # measurement_age_s ago, is predicted over that age as well. Both 0: the paper's.
         self._reference_offsets = dead_time_s + self._offsets
         self._pose_offsets = measurement_age_s + self._reference_offsets
+        self._age = float(measurement_age_s)
         self._ik_iterations = int(ik_iterations)
         self._body_pose = self.DeclareVectorInputPort("body_pose", 3)
         self._body_velocity = self.DeclareVectorInputPort("body_velocity", 3)
@@ -90,6 +93,9 @@ class ReferencePreviewer(LeafSystem):
     def _calc_now(self, context, output: BasicVector):
         pose, velocity, theta1 = self._inputs(context)
         t = context.get_time()
-        theta_ref = self.joint_references(t, pose, velocity, theta1, np.zeros(1))[0]
+        if self._age > 0:  # the body now, as the preview predicts it (eq. 17 over the age)
+            pose = self.predicted_poses(context, pose, velocity, np.array([self._age]))[0]
+        theta_ref = self.joint_references(t, pose, velocity, theta1, np.zeros(1),
+                                          pose[None, :])[0]
         edge_x = kinematics.edge_in_world(self._arm, pose, theta1)[0]
         output.SetFromVector([theta_ref, self._desired.at_edge(t, edge_x)[0]])

@@ -23,7 +23,7 @@ from dozer_drake.sensing_settings import GnssParams, LaserReceiverParams
 from dozer_drake.systems.sensors import STREAMS, sensor_noise
 
 WORLD_STREAMS = {"laser": 11, "gnss_blade": 12, "gnss_cab": 13, "gnss_blade_float": 14,
-                 "gnss_cab_float": 15}
+                 "gnss_cab_float": 15, "vertical_acceleration": 16}
 """Noise streams of the world sensors, apart from the machine's own (`sensors.STREAMS`)."""
 assert not set(WORLD_STREAMS.values()) & set(STREAMS.values())
 
