@@ -236,6 +236,12 @@ class EkfSettings:
     body's x, which it takes as read (exact by default): a known body x would let an antenna's
     x tell the pitch through its 3 m height, which a machine whose x comes from the same GNSS
     cannot. False: the antennas' elevations only."""
+    float_solutions: bool = False
+    """Apply the GNSS's float solutions, weighted by GnssParams.float_error_m. False (the
+    default): skip them, as machine control stops trusting the antenna without its RTK fix: a
+    0.3 m error weighted as 0.3 m still moves a mm-grade estimate by about 0.1 mm per epoch and
+    antenna, 2 mm over a second of two antennas at 10 Hz, while the accelerometer carries the
+    elevation through a second without them to a fraction of that."""
     gate_probability: float = 0.9999
     """World-frame measurements (laser, GNSS) whose Mahalanobis distance exceeds the
     chi-square quantile of this probability are rejected as outliers, in (0.9, 1)."""

@@ -3,6 +3,7 @@ filter on the linear special case, a late measurement applied by re-propagation 
 same measurement on time, the Mahalanobis gate, NEES consistency on the filter's own (nominal)
 model, and in closed loop with every noise and offset zero the estimate equal to the truth."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -142,6 +143,14 @@ def test_the_gate_refuses_an_outlier_and_a_float_fix_is_weighted_as_float():
     assert taken.rejected == 0
     # Weighted by the float variance, the jump moves z by far less than it would if fixed.
     assert 0 < taken.steps[-1].x[ekf.Z] < 0.3 * 2 * 0.05**2 / 0.3**2
+    # A filter told to skip float solutions (the default, EkfSettings.float_solutions) does
+    # exactly what it does with no message at all.
+    skipping = _model(world=(dataclasses.replace(GNSS, uses_float=False),))
+    start = ekf.initial_memory(skipping, 0, x, np.diag(X0_STD**2), imu)
+    skipped = ekf.advance(skipping, start, imu, [floating])
+    silent = ekf.advance(skipping, start, imu, [np.array([-1.0] + [0.0] * 6)])
+    np.testing.assert_array_equal(skipped.steps[-1].x, silent.steps[-1].x)
+    np.testing.assert_array_equal(skipped.steps[-1].P, silent.steps[-1].P)
 
 
 def test_nees_is_consistent_on_the_nominal_model():

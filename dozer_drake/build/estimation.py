@@ -54,12 +54,14 @@ def ekf_model(scenario: Scenario) -> tuple[ekf.EkfModel, np.ndarray]:
         world.append(ekf.WorldSensorModel("gnss_blade", "gnss",
                                           tuple(gnss.blade_antenna_in_arm_m), variance,
                                           mount="arm", antennas=gnss.blade_antennas,
-                                          horizontal=settings.gnss_horizontal))
+                                          horizontal=settings.gnss_horizontal,
+                                          uses_float=settings.float_solutions))
     if sensing.has("gnss_cab"):
         world.append(ekf.WorldSensorModel("gnss_cab", "gnss",
                                           tuple(gnss.cab_antenna_in_body_m), variance,
                                           mount="body", antennas=1,
-                                          horizontal=settings.gnss_horizontal))
+                                          horizontal=settings.gnss_horizontal,
+                                          uses_float=settings.float_solutions))
     model = ekf.make_ekf_model(
         controller_params(scenario).arm, sensors.sample_period_s, imu_std, world,
         {"z": settings.body_acceleration_m_s2_sqrt_hz,

@@ -107,6 +107,9 @@ class WorldSensorModel:
     horizontal: bool = True
     """gnss: apply the antennas' x as well as their z (their x tells the pitch through the
     antenna's height only if the body's x is known: see EkfSettings.gnss_horizontal)."""
+    uses_float: bool = True
+    """gnss: apply a float solution (weighted by its variance); False: skip it (see
+    EkfSettings.float_solutions)."""
 
 
 @dataclass(frozen=True)
@@ -283,6 +286,8 @@ def _apply(model: EkfModel, x, P, imu: np.ndarray, world) -> tuple:
         for antenna in range(sensor.antennas):
             measured = values[3 * antenna:3 * antenna + 2]
             fixed = values[3 * antenna + 2] > 0.5
+            if not fixed and not sensor.uses_float:
+                continue
             variance = sensor.variance[:2] if fixed else sensor.variance[2:]
             for axis in (0, 1) if sensor.horizontal else (1,):
                 predicted, rows = antenna_prediction(model, sensor, imu[0], x)
