@@ -36,6 +36,7 @@ def offset_sigma(name: str, suite: str) -> tuple[np.ndarray, np.ndarray, float]:
     times = h * np.arange(steps + 1)
     poses = np.array([path.evaluate(t, 0) for t in times])
     rates = np.array([path.evaluate(t, 1) for t in times])
+    accelerations = np.array([path.evaluate(t, 2) for t in times])
     theta = np.zeros(steps + 1)
     for k, (t, pose) in enumerate(zip(times, poses)):
         guess = 0.0
@@ -50,7 +51,7 @@ def offset_sigma(name: str, suite: str) -> tuple[np.ndarray, np.ndarray, float]:
 
     def imu(k):
         return np.array([poses[k, 0], poses[k, 1], poses[k, 2], rates[k, 0], rates[k, 1],
-                         rates[k, 2], theta[k], theta_rate[k]])
+                         rates[k, 2], theta[k], theta_rate[k], accelerations[k, 1]])
 
     def message(sensor, k):
         if sensor.kind == "laser":

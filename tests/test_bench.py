@@ -202,3 +202,20 @@ def test_snopt_and_the_ipopt_peer_close_the_same_loop(rows):
     # Its set-up, the rows and their edge difference, is checked by the tests above.
     peer = rows[1]
     assert peer["edge_dz_vs_snopt_max_m"] < 1e-6
+
+
+def test_the_estimator_rows_time_the_ekf_against_the_nmpc_sample(rows):
+    """The EKF's update time, per suite (apps.bench.estimator): 4 updates of the 10 ms sensor
+    sample per 40 ms NMPC sample (the sensing study's deadline is off, so the budget is the
+    sample time), and the share is those 4 at the CPU p99 over 40 ms."""
+    from dozer_drake.apps.bench.estimator import SUITES
+
+    estimator = rows[0]["estimator_update"]
+    assert [r["suite"] for r in estimator] == list(SUITES)
+    for r in estimator:
+        assert r["updates_per_nmpc_sample"] == 4 and r["budget_ms"] == 40.0
+        assert 0 < r["cpu_us_median"] <= r["cpu_us_p99"]
+        assert r["budget_share_p99"] == pytest.approx(4 * r["cpu_us_p99"] * 1e-3 / 40.0)
+    # A world message costs updates: the laser's filter is no cheaper than the IMU-only one.
+    by_suite = {r["suite"]: r for r in estimator}
+    assert by_suite["laser"]["cpu_us_median"] >= 0.8 * by_suite["imu_only"]["cpu_us_median"]

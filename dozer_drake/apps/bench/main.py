@@ -16,6 +16,7 @@ from dozer_drake.apps.bench.configurations import (
     SCALING_CONFIGS,
     runnable,
 )
+from dozer_drake.apps.bench.estimator import estimator_rows, format_estimator
 from dozer_drake.apps.bench.plots import plot_scaling
 from dozer_drake.apps.bench.profiling import machine_info, profiled, solver_floor
 from dozer_drake.apps.bench.scaling import scaling
@@ -53,6 +54,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
                         f"{' '.join(SCALING_CONFIGS)})")
     parser.add_argument("--scaling-figure", metavar="FILE", default="bench_scaling.png",
                         help="the --scaling figure (default: bench_scaling.png)")
+    parser.add_argument("--estimator-samples", type=int, default=2000, metavar="N",
+                        help="EKF updates timed per sensor suite after the table "
+                        "(apps.bench.estimator; 0: none)")
     parser.add_argument("--profile", metavar="FILE", default=None,
                         help="run under cProfile, write its statistics to FILE (pstats format) "
                         "and print the functions with the most time of their own")
@@ -122,6 +126,11 @@ def run(args: argparse.Namespace) -> int:
               f"{1e3 * floor['ms_per_evaluation']:.0f} us per evaluation")
         for row in rows:
             row["solver_floor"] = floor
+    if args.estimator_samples > 0:
+        estimator = estimator_rows(samples=args.estimator_samples)
+        print(format_estimator(estimator))
+        for row in rows:
+            row["estimator_update"] = estimator
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
         print(f"rows written to {args.json}")
