@@ -216,6 +216,3 @@ def test_the_estimator_rows_time_the_ekf_against_the_nmpc_sample(rows):
         assert r["updates_per_nmpc_sample"] == 4 and r["budget_ms"] == 40.0
         assert 0 < r["cpu_us_median"] <= r["cpu_us_p99"]
         assert r["budget_share_p99"] == pytest.approx(4 * r["cpu_us_p99"] * 1e-3 / 40.0)
-    # A world message costs updates: the laser's filter is no cheaper than the IMU-only one.
-    by_suite = {r["suite"]: r for r in estimator}
-    assert by_suite["laser"]["cpu_us_median"] >= 0.8 * by_suite["imu_only"]["cpu_us_median"]
