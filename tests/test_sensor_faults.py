@@ -9,12 +9,12 @@ load observer) and the nominal model; the faults fall while the body descends in
 
 Both are known limits (strict xfails: they pass while the edge moves by more than 2 mm): without
 its world sensor the filter carries the body's elevation on the chassis IMU's vertical
-acceleration alone, and the elevation's error then grows with the rate's error learned from
-the world sensor, the accelerometer bias's and the velocity random walk. The filter's elevation channel
-(z, z_dot, b_a with the defaults; the laser at 10 Hz, 1.53 mm; two GNSS antennas at 14 mm) says
-so before any run: 3.5 s into a run, the elevation's standard deviation after 2 s without the
-laser is 4.3 mm (2.4 mm for a filter that has run for 30 s); after 1 s without GNSS, 7.6 mm
-(3.7 mm). Measured: 3.38 mm for the blocked beam, 2.51 mm for the lost fix."""
+acceleration alone, and the elevation's error then grows with the rate's error learned from the
+world sensor, the accelerometer bias's and the velocity random walk. The filter's elevation
+channel (z, z_dot, b_a with the defaults; the laser at 10 Hz, 1.53 mm; two GNSS antennas at 14
+mm) says so before any run: 3.5 s into a run, the elevation's standard deviation after 2 s
+without the laser is 4.3 mm (2.4 mm for a filter that has run for 30 s); after 1 s without GNSS,
+7.6 mm (3.7 mm). Measured: 3.38 mm for the blocked beam, 2.51 mm for the lost fix."""
 
 import numpy as np
 import pytest
