@@ -279,6 +279,8 @@ class Sensing:
     laser: LaserReceiverParams = field(default_factory=LaserReceiverParams)
     gnss: GnssParams = field(default_factory=GnssParams)
     accelerometer: AccelerometerParams = field(default_factory=AccelerometerParams)
+    """The chassis IMU's vertical acceleration, which the EKF reads with a world-frame suite
+    (`reads_acceleration`)."""
     ekf: EkfSettings = field(default_factory=EkfSettings)
 
     def __post_init__(self):
