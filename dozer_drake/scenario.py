@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import SimulatorConfig
 
+from dozer_drake.fault_settings import Fault, FaultHandling, SolverFailure, check_faults
 from dozer_drake.nmpc_settings import Nmpc
 from dozer_drake.parameters import (
     MachineParams,
@@ -282,6 +283,12 @@ class Scenario:
     valve_driver: ValveDriverSettings = field(default_factory=ValveDriverSettings)
     """The machine's valve driver: its watchdog, start-up refusal and band
     (dozer_drake.systems.valve_driver)."""
+    faults: list[Fault] = field(default_factory=list)
+    """Faults injected into the run (dozer_drake.fault_settings): tagged entries, e.g.
+    `- !SensorDropout {sensor: joint, start_s: 1.0, end_s: 1.5}`; none by default."""
+    fault_handling: FaultHandling = field(default_factory=FaultHandling)
+    """How the controller checks its inputs and handles failed solves
+    (dozer_drake.systems.input_monitor)."""
     simulator: SimulatorConfig = field(default_factory=_default_simulator)
     log_period_s: float = 0.01
     """Sampling period of the logged signals (s), in (0, 1]."""
@@ -294,6 +301,11 @@ class Scenario:
         _require(self.controller in ("nmpc", "test_law"), "Scenario.controller",
                  "'nmpc' or 'test_law'", self.controller)
         self._check_unused_sections()
+        check_faults(self.faults)
+        if self.controller != "nmpc":
+            _require(not any(isinstance(f, SolverFailure) for f in self.faults),
+                     "Scenario.faults", "no SolverFailure unless controller is 'nmpc'",
+                     self.faults)
         self._check_delays()
         self._check_sensing()
         if self.controller == "nmpc":

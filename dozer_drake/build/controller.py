@@ -21,6 +21,7 @@ from pydrake.systems.primitives import (
 from pydrake.trajectories import PiecewisePolynomial
 
 from dozer_drake.build.estimation import ESTIMATOR, add_state_estimator
+from dozer_drake.build.faults import MONITORED, input_range, solver_failure_windows
 from dozer_drake.build.lookup import find_system
 from dozer_drake.build.scenario_physics import (
     check_physics,
@@ -33,6 +34,7 @@ from dozer_drake.parameters import SensorParams
 from dozer_drake.scenario import Scenario, TestLaw
 from dozer_drake.systems.command_stamp import CommandStamp
 from dozer_drake.systems.delay_compensator import DelayCompensator
+from dozer_drake.systems.input_monitor import FaultSupervisor, InputMonitor
 from dozer_drake.systems.load_observer import LoadObserver
 from dozer_drake.systems.measurement_filter import ComplementaryFilter
 from dozer_drake.systems.nmpc import NmpcController
@@ -55,10 +57,13 @@ INPUTS = ("joint", "pressures", "body_pose", "body_velocity", "spool", "body_acc
 class _Inputs:
     """The controller's signals by name: each a controller input port (`INPUTS`) until an inner
     system replaces it (the fused joint). `export` exports the inputs once every reader is
-    known, each to all its readers."""
+    known, each to all its readers: a `MONITORED` one through its InputMonitor
+    ("monitor_<name>"), whose stamp input is exported as "<name>_stamp" and whose status
+    goes to the FaultSupervisor."""
 
-    def __init__(self, builder: DiagramBuilder):
+    def __init__(self, builder: DiagramBuilder, scenario: Scenario, supervisor: FaultSupervisor):
         self._builder = builder
+        self._scenario, self._supervisor = scenario, supervisor
         self._inner: dict[str, OutputPort] = {}
         self._readers: dict[str, list[InputPort]] = {}
 
@@ -74,12 +79,30 @@ class _Inputs:
 
     def export(self) -> None:
         for name in INPUTS:
-            first, *others = self._readers.pop(name, [None])
+            readers = self._readers.pop(name, [])
+            if readers and name in MONITORED:
+                monitor = self._monitor(name, readers[0].size())
+                for sink in readers:
+                    self._builder.Connect(monitor.GetOutputPort("value"), sink)
+                readers = [monitor.GetInputPort("value")]
+                self._builder.ExportInput(monitor.GetInputPort("stamp"), f"{name}_stamp")
+            first, *others = readers or [None]
             if first is not None:
                 self._builder.ExportInput(first, name)
             for sink in others:
                 self._builder.ConnectInput(name, sink)
         assert not self._readers, f"inputs not in INPUTS: {sorted(self._readers)}"
+
+    def _monitor(self, name: str, size: int) -> InputMonitor:
+        scenario = self._scenario
+        sensors = scenario.sensors
+        monitor = self._builder.AddNamedSystem(f"monitor_{name}", InputMonitor(
+            size, sensors.sample_period_s, scenario.nmpc.timing.sample_time_s,
+            *input_range(scenario, name, size), scenario.fault_handling,
+            check_freeze=sensors.enabled and name in ("joint", "pressures")))
+        self._builder.Connect(monitor.GetOutputPort("status"),
+                              self._supervisor.GetInputPort(f"{name}_status"))
+        return monitor
 
 
 def joint_reference_trajectory(law: TestLaw) -> PiecewisePolynomial:
@@ -126,14 +149,16 @@ def build_controller(scenario: Scenario) -> Diagram:
     """
     check_physics(scenario)
     builder = DiagramBuilder()
-    inputs = _Inputs(builder)
     nmpc = scenario.controller == "nmpc"
+    supervisor = builder.AddNamedSystem("fault_supervisor", FaultSupervisor(
+        list(MONITORED), scenario.fault_handling, scenario.nmpc.timing.sample_time_s, nmpc))
+    inputs = _Inputs(builder, scenario, supervisor)
     if scenario.sensors.enabled and scenario.sensing.estimator == "ekf":
         add_state_estimator(builder, scenario, inputs)  # the scenario's checks: NMPC only
     elif scenario.sensors.enabled:
         _add_fusion(builder, scenario.sensors, inputs, body=nmpc)
     if nmpc:
-        _add_nmpc(builder, scenario, inputs)
+        _add_nmpc(builder, scenario, inputs, supervisor)
     else:
         law = scenario.test_law
         reference = builder.AddNamedSystem("joint_reference", TrajectorySource(
@@ -142,9 +167,11 @@ def build_controller(scenario: Scenario) -> Diagram:
                                                                 law.kd_s_per_rad))
         inputs.connect("joint", pd.GetInputPort("joint_state"))
         builder.Connect(reference.get_output_port(), pd.GetInputPort("joint_reference"))
-        builder.ExportOutput(pd.GetOutputPort("command"), "valve_command")
+        builder.Connect(pd.GetOutputPort("command"), supervisor.GetInputPort("command"))
+        builder.ExportOutput(supervisor.GetOutputPort("command"), "valve_command")
         builder.ExportOutput(reference.get_output_port(), "joint_reference")
         _add_command_stamp(builder, scenario, reference.get_output_port())
+    builder.ExportOutput(supervisor.GetOutputPort("fault"), "fault")
     inputs.export()
     controller = builder.Build()
     controller.set_name("controller")
@@ -205,8 +232,12 @@ def _spool(builder: DiagramBuilder, scenario: Scenario, model, command: OutputPo
     builder.Connect(spool, sink)
 
 
-def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs) -> None:
-    """The paper's controller (Fig. 4): previewer -> NMPC, fed the measured state (eq. 14)."""
+def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
+              supervisor: FaultSupervisor) -> None:
+    """The paper's controller (Fig. 4): previewer -> NMPC, fed the measured state (eq. 14).
+    Its command goes out through the fault supervisor (centre in the safe state), and what the
+    controller predicts from its own command (the spool, the delay compensation) reads the
+    command sent."""
     settings = scenario.nmpc
     ts, horizon = settings.timing.sample_time_s, settings.problem.prediction_horizon
     model = controller_params(scenario)
@@ -225,8 +256,11 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs) -> N
         previewer = builder.AddNamedSystem("previewer", ReferencePreviewer(
             model.arm, desired, ts, horizon, preview.ik_iterations, *compensated))
     joint_range = physics.joint_range(model.arm, model.cylinder)
-    nmpc = builder.AddNamedSystem("nmpc", NmpcController(model, settings, joint_range))
-    command = nmpc.GetOutputPort("command")
+    nmpc = builder.AddNamedSystem("nmpc", NmpcController(
+        model, settings, joint_range, solver_failure_windows(scenario)))
+    builder.Connect(nmpc.GetOutputPort("command"), supervisor.GetInputPort("command"))
+    builder.Connect(nmpc.GetOutputPort("solve_record"), supervisor.GetInputPort("solve_record"))
+    command = supervisor.GetOutputPort("command")
     state = builder.AddNamedSystem("measured_state", Multiplexer([2, 2, 2]))
     inputs.connect("body_pose", previewer.GetInputPort("body_pose"))
     inputs.connect("body_velocity", previewer.GetInputPort("body_velocity"))
@@ -285,7 +319,8 @@ def set_controller_initial_state(controller: Diagram, context: Context) -> None:
     """Starts the controller's filters from what they read (`INITIALIZED`, in that order), in the
     controller's context (its own root context when built alone, or its subcontext of a larger
     diagram's, once the machine's sensors are initialised)."""
-    for name in INITIALIZED:
+    monitors = [f"monitor_{name}" for name in MONITORED]
+    for name in (*monitors, *INITIALIZED):
         if controller.HasSubsystemNamed(name):
             system = find_system(controller, name)
             system.initialize(controller.GetMutableSubsystemContext(system, context))

@@ -9,9 +9,11 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPo
 from pydrake.systems.primitives import LogVectorOutput
 
 from dozer_drake.build.controller import build_controller, set_controller_initial_state
+from dozer_drake.build.faults import add_command_faults, connect_signal
 from dozer_drake.build.lookup import find_system
-from dozer_drake.build.machine import build_machine, set_machine_initial_state
+from dozer_drake.build.machine import COMMAND_INPUTS, build_machine, set_machine_initial_state
 from dozer_drake.scenario import Scenario
+from dozer_drake.systems.fault_injection import SampleStamp
 
 __all__ = ["build_diagram", "find_system", "logged_outputs", "set_initial_state"]
 
@@ -30,6 +32,7 @@ LOGGED_OUTPUTS = {
     "edge_position": (MACHINE, "true_edge_position"),
     "edge_force": (MACHINE, "true_edge_force"),
     "edge_generalized_force": (MACHINE, "true_edge_generalized_force"),
+    "fault": (CONTROLLER, "fault"),
 }
 CONTROLLER_LOGGED_OUTPUTS = {
     "test_law": {"joint_reference": (CONTROLLER, "joint_reference")},
@@ -89,12 +92,16 @@ def build_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     builder = DiagramBuilder()
     machine = builder.AddNamedSystem(MACHINE, build_machine(scenario, meshcat))
     controller = builder.AddNamedSystem(CONTROLLER, build_controller(scenario))
+    stamp = builder.AddNamedSystem("sample_stamp", SampleStamp(scenario.sensors.sample_period_s))
     for i in range(controller.num_input_ports()):
         name = controller.get_input_port(i).get_name()
-        builder.Connect(machine.GetOutputPort(name), controller.get_input_port(i))
-    for i in range(machine.num_input_ports()):
-        name = machine.get_input_port(i).get_name()
-        builder.Connect(controller.GetOutputPort(name), machine.get_input_port(i))
+        if not name.endswith("_stamp"):
+            connect_signal(builder, scenario, name, machine.GetOutputPort(name),
+                           stamp.get_output_port(), controller)
+    received = add_command_faults(builder, scenario, *(controller.GetOutputPort(name)
+                                                       for name in COMMAND_INPUTS))
+    for name, port in zip(COMMAND_INPUTS, received, strict=True):
+        builder.Connect(port, machine.GetInputPort(name))
 
     halves = {MACHINE: machine, CONTROLLER: controller}
     add_loggers(builder, scenario, {name: halves[half].GetOutputPort(port_name)

@@ -26,7 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
-from dozer_drake.control.records import DEADLINE, EXCEPTION, NON_FINITE_MEASUREMENT
+from dozer_drake.control.records import (DEADLINE, EXCEPTION, FORCED_FAILURE,
+                                         NON_FINITE_MEASUREMENT)
 from dozer_drake.model.tracking_cost import tracking_cost_and_gradient
 from dozer_drake.nmpc_settings import OcpSettings
 
@@ -380,6 +381,14 @@ class PlanResult:
     """The solve was stopped at its deadline (see solve_ocp)."""
     solver_ms: float = 0.0
     """The solver's own time over the programs solved (ProgramResult.solver_ms)."""
+
+
+def forced_failure(previous_plan) -> PlanResult:
+    """A solve that failed without running (a fault injected by the scenario): the shifted
+    previous plan, recorded as a fallback with status FORCED_FAILURE."""
+    return PlanResult(plan=shifted_plan(previous_plan), success=False, status=FORCED_FAILURE,
+                      cost=math.nan, fallback=True, inexact=False, effort=0, model_ms=0.0,
+                      joint_constrained=False)
 
 
 def solve_ocp(backend: OcpBackend, problem: ShootingProblem, previous_plan,

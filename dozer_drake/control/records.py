@@ -19,6 +19,8 @@ EXCEPTION = "exception"
 OTHER_STATUS = "other"
 DEADLINE = "deadline"
 """The solve was stopped at nmpc.timing.deadline_ms (the best feasible plan, or the shifted one)."""
+FORCED_FAILURE = "forced failure"
+"""The solve failed by a fault the scenario injected (`fault_settings.SolverFailure`)."""
 QP_FAILED = "qp failed"
 """The real-time iteration's QP was not solved (rti backend)."""
 
@@ -42,6 +44,7 @@ STATUS_NAMES = (
     # acados's return statuses (control.acados_backend.ACADOS_STATUS).
     "ACADOS_SUCCESS", "ACADOS_NAN_DETECTED", "ACADOS_MAXITER", "ACADOS_MINSTEP",
     "ACADOS_QP_FAILURE", "ACADOS_READY",
+    FORCED_FAILURE,
 )
 """Solver statuses by code: a record stores the index (an unknown status is OTHER_STATUS)."""
 

@@ -11,8 +11,8 @@ from pydrake.systems.framework import LeafSystem
 
 from dozer_drake.control.backends import make_backend
 from dozer_drake.control.ocp import (DEADLINE_RESERVE_S, Ocp, OcpData, ShootingProblem,
-                                     all_finite, delayed_reference, predicted_reference,
-                                     shifted_plan, solve_ocp)
+                                     all_finite, delayed_reference, forced_failure,
+                                     predicted_reference, shifted_plan, solve_ocp)
 from dozer_drake.control.records import SolveRecord, no_solve_yet
 from dozer_drake.model.backends import make_prediction_model
 from dozer_drake.model.prediction import model_state
@@ -74,10 +74,14 @@ class NmpcController(LeafSystem):
     (the backend's `prepared_vector`).
     """
 
-    def __init__(self, model_params, nmpc: Nmpc, joint_range):
+    def __init__(self, model_params, nmpc: Nmpc, joint_range,
+                 forced_failures: list[tuple[float, float]] = ()):
         """model_params: the controller's machine parameters; nmpc: its settings, each part
-        handed to the code that reads it; joint_range: the stroke's (lo, hi) for theta1."""
+        handed to the code that reads it; joint_range: the stroke's (lo, hi) for theta1;
+        forced_failures: [start, end) windows (s) in which every solve fails (a fault
+        injected by the scenario, `fault_settings.SolverFailure`)."""
         super().__init__()
+        self._forced_failures = [tuple(map(float, w)) for w in forced_failures]
         self.nmpc = nmpc
         timing = self._timing = nmpc.timing
         self.model = make_prediction_model(model_params, timing.sample_time_s, nmpc.model)
@@ -172,7 +176,10 @@ class NmpcController(LeafSystem):
                                            held_command)
         problem = self.problem_at(x0, reference, tau_ext, pitch,
                                   start + self._timing.deadline_s, prepared)
-        result = solve_ocp(self.backend, problem, previous_plan, self._gauss_newton_steps)
+        if any(begin <= t < end for begin, end in self._forced_failures):
+            result = forced_failure(previous_plan)
+        else:
+            result = solve_ocp(self.backend, problem, previous_plan, self._gauss_newton_steps)
         record = SolveRecord(time_s=t, wall_ms=1e3 * (time.perf_counter() - start),
                              success=result.success, status=result.status,
                              cost_evaluations=result.effort, cost=result.cost,

@@ -1,0 +1,209 @@
+"""InputMonitor: checks one controller input's messages (age, sequence, NaN, range, a frozen
+value) and flags it; FaultSupervisor: from the flags and the NMPC's solve records, the
+controller's fault state, and centre once a fault has lasted too long.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from dozer_drake.control.records import FIELD_NAMES, RECORD_SIZE
+from dozer_drake.fault_settings import FaultHandling
+
+OK, GAP, STALE, NAN, RANGE, FROZEN, SOLVER, PEER_LOST = range(8)
+"""Fault codes. GAP (messages missing between two checks) is reported, the newest message
+still used; STALE (no message younger than the age limit, or none yet), NAN, RANGE and FROZEN
+make the input invalid (coasted); SOLVER: failed solves in a row; PEER_LOST: every input
+stale at once (the machine is gone)."""
+
+CODE_NAMES = ("ok", "gap", "stale", "nan", "range", "frozen", "solver_failure", "peer_lost")
+
+INVALID = (STALE, NAN, RANGE, FROZEN)
+"""The codes of an input the controller must not read (it reads the last valid value)."""
+
+
+def message_code(value: np.ndarray, stamp: np.ndarray, t: float, max_age_s: float,
+                 low: np.ndarray, high: np.ndarray) -> int:
+    """The code of one message checked at t on its own: STALE (none yet, or older than
+    max_age_s), NAN, RANGE (outside [low, high]), else OK."""
+    if not stamp[0] >= 1 or not t - stamp[1] <= max_age_s:
+        return STALE
+    if not np.all(np.isfinite(value)):
+        return NAN
+    if np.any(value < low) or np.any(value > high):
+        return RANGE
+    return OK
+
+
+class InputMonitor(LeafSystem):
+    """Validates one controller input and flags it; one job: what reaches the controller is
+    valid or the last valid value.
+
+    Its value output passes the input straight through while the message is valid (so a run
+    without faults is the run without the monitor), and the last valid value otherwise (the
+    input coasts: the controller's filters and NMPC predict from it). At every check (the
+    controller's samples, check_period_s) it classifies the message (`message_code`) and
+    compares it with the message of the previous check: a sequence that advanced by more than
+    check_period_s / period_s is a GAP; with check_freeze, a value repeating bit for bit under
+    fresh stamps for settings.freeze_s is FROZEN.
+
+    Input ports:
+      value: the signal (size values).
+      stamp: [sequence, time (s)] of its message.
+    Output ports:
+      value: the input if valid now, else the last valid value.
+      status: [code, since (s): the check that found the current invalid state (NaN: valid)].
+    Discrete state: [last valid value (size)], [code, since, sequence at the last check,
+      time the value began repeating (NaN: it changed)].
+    """
+
+    def __init__(self, size: int, period_s: float, check_period_s: float, low, high,
+                 settings: FaultHandling, check_freeze: bool):
+        super().__init__()
+        self._n = size
+        self._max_age_s = settings.max_age_periods * period_s
+        self._expected_advance = round(check_period_s / period_s)
+        self._low = np.broadcast_to(np.asarray(low, float), (size,)).copy()
+        self._high = np.broadcast_to(np.asarray(high, float), (size,)).copy()
+        self._freeze_s = settings.freeze_s if check_freeze else math.inf
+        self._value = self.DeclareVectorInputPort("value", size)
+        self._stamp = self.DeclareVectorInputPort("stamp", 2)
+        self._valid = self.DeclareDiscreteState(size)
+        self._status = self.DeclareDiscreteState(np.array([OK, math.nan, 0.0, math.nan]))
+        self.DeclarePeriodicDiscreteUpdateEvent(check_period_s, 0.0, self._check)
+        self.DeclareVectorOutputPort("value", size, self._calc_value)
+        self.DeclareVectorOutputPort(
+            "status", 2, lambda context, output: output.SetFromVector(
+                context.get_discrete_state(self._status).get_value()[:2]))
+
+    def initialize(self, context) -> None:
+        """The last valid value starts as the input's first (so a fault from t = 0 coasts on
+        the initial reading, not on zeros)."""
+        context.SetDiscreteState(self._valid, self._value.Eval(context))
+
+    def _code(self, context) -> int:
+        return message_code(self._value.Eval(context), self._stamp.Eval(context),
+                            context.get_time(), self._max_age_s, self._low, self._high)
+
+    def _check(self, context, discrete_state):
+        t = context.get_time()
+        value, stamp = self._value.Eval(context), self._stamp.Eval(context)
+        _, since, last_sequence, repeating_since = context.get_discrete_state(
+            self._status).get_value()
+        code = self._code(context)
+        previous = context.get_discrete_state(self._valid).get_value()
+        if code == OK and stamp[0] > last_sequence and np.array_equal(value, previous):
+            repeating_since = t if math.isnan(repeating_since) else repeating_since
+            if t - repeating_since >= self._freeze_s:
+                code = FROZEN
+        elif code == OK:
+            repeating_since = math.nan
+        if code == OK and last_sequence >= 1 and stamp[0] - last_sequence > self._expected_advance:
+            code = GAP
+        if code in INVALID:
+            since = t if math.isnan(since) else since
+        else:
+            since = math.nan
+            discrete_state.get_mutable_vector(self._valid).SetFromVector(value)
+        discrete_state.get_mutable_vector(self._status).SetFromVector(
+            [code, since, max(stamp[0], last_sequence), repeating_since])
+
+    def _calc_value(self, context, output: BasicVector):
+        code = context.get_discrete_state(self._status).GetAtIndex(0)
+        if code != FROZEN and self._code(context) == OK:
+            output.SetFromVector(self._value.Eval(context))
+        else:
+            output.SetFromVector(context.get_discrete_state(self._valid).get_value())
+
+
+FALLBACK, TIME_S = FIELD_NAMES.index("fallback"), FIELD_NAMES.index("time_s")
+
+
+def consecutive_fallbacks(record: np.ndarray, counted: np.ndarray) -> float:
+    """Failed solves in a row up to this record, given counted = [count, time of the last
+    record counted] (a record is counted once, whenever it is read)."""
+    time_s = record[TIME_S]
+    if math.isnan(time_s) or time_s == counted[1]:
+        return float(counted[0])
+    return float(counted[0] + 1) if record[FALLBACK] else 0.0
+
+
+class FaultSupervisor(LeafSystem):
+    """The controller's fault state and its safe state.
+
+    Safe (the command replaced by centre, 0) while an input has been invalid (coasted) for
+    settings.coast_s or longer, or while more than settings.max_fallback_samples solves in a
+    row have failed; otherwise the command passes unchanged. Decisions are taken at the
+    controller's samples (sample_time_s), where the command changes anyway.
+
+    Input ports:
+      <name>_status: each monitored input's InputMonitor status [code, since (s)]; one per
+        name, each optional (unconnected: an input the controller does not read).
+      command: the controller's command (normalised).
+      solve_record: the NMPC's latest SolveRecord vector (NMPC only).
+    Output ports:
+      command: the command to send: centre in the safe state.
+      fault: [code (the worst now: PEER_LOST, an input's code, SOLVER, OK), input index (in
+        `names`; -1: none or the solver), safe (1: centre commanded), fallbacks in a row].
+    Discrete state: [fallbacks in a row, time of the last record counted].
+    """
+
+    def __init__(self, names: list[str], settings: FaultHandling, sample_time_s: float,
+                 nmpc: bool):
+        super().__init__()
+        self.names = list(names)
+        self._coast_s, self._max_fallbacks = settings.coast_s, settings.max_fallback_samples
+        self._ts = sample_time_s
+        self._status = [self.DeclareVectorInputPort(f"{name}_status", 2) for name in names]
+        self._command = self.DeclareVectorInputPort("command", 1)
+        self._record = self.DeclareVectorInputPort("solve_record", RECORD_SIZE) if nmpc else None
+        self._counted = self.DeclareDiscreteState(np.array([0.0, math.nan]))
+        if nmpc:
+            self.DeclarePeriodicDiscreteUpdateEvent(sample_time_s, 0.0, self._count)
+        self.DeclareVectorOutputPort("command", 1, self._calc_command)
+        self.DeclareVectorOutputPort("fault", 4, self._calc_fault)
+
+    def _fallbacks(self, context) -> float:
+        if self._record is None:
+            return 0.0
+        return consecutive_fallbacks(self._record.Eval(context),
+                                     context.get_discrete_state(self._counted).get_value())
+
+    def _count(self, context, discrete_state):
+        record = self._record.Eval(context)
+        discrete_state.get_mutable_vector(self._counted).SetFromVector(
+            [self._fallbacks(context), record[TIME_S] if not math.isnan(record[TIME_S])
+             else context.get_discrete_state(self._counted).GetAtIndex(1)])
+
+    def fault(self, context) -> np.ndarray:
+        """The fault output's value."""
+        # The latest sample: a decision changes only where the command does.
+        t_k = self._ts * math.floor(context.get_time() / self._ts + 1e-9)
+        statuses = [port.Eval(context) if port.HasValue(context) else (OK, math.nan)
+                    for port in self._status]
+        fallbacks = self._fallbacks(context)
+        safe = fallbacks > self._max_fallbacks
+        code, index = (SOLVER, -1) if fallbacks > 0 else (OK, -1)
+        worst_since = math.inf
+        for i, (input_code, since) in enumerate(statuses):
+            if input_code in INVALID:
+                safe = safe or t_k - since >= self._coast_s - 1e-9
+                if since < worst_since:
+                    code, index, worst_since = int(input_code), i, since
+            elif input_code != OK and code in (OK, SOLVER):
+                code, index = int(input_code), i
+        read = [status for status, port in zip(statuses, self._status, strict=True)
+                if port.HasValue(context)]
+        if read and all(status[0] == STALE for status in read):
+            code = PEER_LOST
+        return np.array([code, index, float(safe), fallbacks])
+
+    def _calc_fault(self, context, output: BasicVector):
+        output.SetFromVector(self.fault(context))
+
+    def _calc_command(self, context, output: BasicVector):
+        safe = self.fault(context)[2] > 0
+        output.SetAtIndex(0, 0.0 if safe else self._command.Eval(context)[0])
