@@ -530,7 +530,10 @@ CONTROLLER_CASES = {
     "nmpc_terrain": ("trench_terrain", {"nmpc.previewer.kind": "terrain"},
                      {"joint", "pressures", "body_pose", "body_velocity", "spool", "ground"}),
     "test_law": ("plant_stationary", {}, {"joint"}),
-    "test_law_sensed": ("plant_stationary", {"sensors.enabled": True}, {"joint"}),
+    # A joint held fixed under sensors is a frozen sensor after fault_handling.freeze_s: longer
+    # than the test runs.
+    "test_law_sensed": ("plant_stationary", {"sensors.enabled": True,
+                                             "fault_handling.freeze_s": 5.0}, {"joint"}),
 }
 
 
@@ -539,11 +542,21 @@ def _controller_alone(scenario, inputs: dict):
 
     from dozer_drake.build.controller import build_controller, set_controller_initial_state
 
-    controller = build_controller(scenario)
+    from pydrake.systems.framework import DiagramBuilder
+
+    from dozer_drake.systems.fault_injection import SampleStamp
+
+    builder = DiagramBuilder()
+    controller = builder.AddSystem(build_controller(scenario))
+    # Each checked input comes with its sample's stamp (`build.diagram`), fresh at any time.
     assert {controller.get_input_port(i).get_name()
-            for i in range(controller.num_input_ports())} == set(inputs)
-    simulator = Simulator(controller)
-    context = simulator.get_mutable_context()
+            for i in range(controller.num_input_ports())} == set(inputs) | {
+                f"{name}_stamp" for name in inputs}
+    stamp = builder.AddSystem(SampleStamp(scenario.sensors.sample_period_s))
+    for name in inputs:
+        builder.Connect(stamp.get_output_port(), controller.GetInputPort(f"{name}_stamp"))
+    simulator = Simulator(builder.Build())
+    context = controller.GetMyMutableContextFromRoot(simulator.get_mutable_context())
     for name, value in inputs.items():
         controller.GetInputPort(name).FixValue(context, value)
     set_controller_initial_state(controller, context)

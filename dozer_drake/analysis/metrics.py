@@ -15,6 +15,8 @@ from importlib import metadata
 import numpy as np
 
 from dozer_drake.analysis.estimation import estimation_metrics
+from dozer_drake.analysis.faults import fault_metrics
+from dozer_drake.build.faults import MONITORED
 from dozer_drake.control.backends import counts_iterations, solver_name
 from dozer_drake.simulation import SimulationResult
 
@@ -22,6 +24,11 @@ SETTLE_S = 1.0
 """world_error_max_after_1s_m ignores the samples before this time (s)."""
 
 METRIC_NOTES = {
+    "fault": "the controller's fault state (FaultSupervisor, logged as 'fault'): kinds flagged "
+             "(code(input)), first flagged, time in the safe state (centre commanded), whether "
+             "the last sample is fault-free, how long after the fault cleared the world error "
+             "last left 2 mm, when the valve driver centred a command the controller still "
+             "sent, the deepest world error below the design, the outcome named; s, m",
     "world_error": "edge_z - desired, edge from the MultibodyPlant's blade-edge frame "
                    "(BladeEdgeSensor), desired from scenario.reference at t (time domain) or "
                    "at the edge's world x (space domain); m",
@@ -250,6 +257,10 @@ def compute_metrics(result: SimulationResult) -> dict:
         "notes": METRIC_NOTES,
         **estimation_metrics(result),
     }
+    if "fault" in logs:  # a test law's over LCM stays in its controller process
+        metrics |= fault_metrics(t, logs["fault"], e_world, command,
+                                 logs["driver_command"][:, 0] if "driver_command" in logs
+                                 else None, list(MONITORED))
     return metrics
 
 

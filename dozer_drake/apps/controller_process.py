@@ -26,6 +26,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from dozer_drake.build.controller import set_controller_initial_state
 from dozer_drake.build.diagram import SOLVE_LOG
+from dozer_drake.build.faults import kill_self, kill_time_s
 from dozer_drake.build.lookup import find_system
 from dozer_drake.bus.channels import CONTROLLER_STATUS_CHANNEL, DEFAULT_URL, HEARTBEAT_CHANNEL
 from dozer_drake.bus.codec import from_utime, to_utime
@@ -194,8 +195,11 @@ def run_controller(scenario: Scenario, url: str = DEFAULT_URL,
     process.start()
     steps = int(math.floor(scenario.duration_s / process.period_s + 1e-9))
     status = "done"
+    kill_at = kill_time_s(scenario, "controller")  # a ProcessKill fault
     try:
         while process.step_index < steps:
+            if kill_at is not None and process.next_time >= kill_at - 1e-9:
+                kill_self()
             process.wait_ready(timeout, stall_s=wait_s)
             process.step()
     except LostPeer as error:

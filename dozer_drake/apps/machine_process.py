@@ -23,6 +23,7 @@ import numpy as np
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
+from dozer_drake.build.faults import kill_self, kill_time_s
 from dozer_drake.build.lookup import find_system
 from dozer_drake.build.machine import set_machine_initial_state
 from dozer_drake.bus.channels import (
@@ -253,6 +254,10 @@ def run_machine(scenario: Scenario, url: str = DEFAULT_URL, out_dir: str | Path 
     process.initialize()
     if not quiet:
         print(f"machine: {scenario.name} on {url}: waiting for the controller", flush=True)
+    kill_at = kill_time_s(scenario, "machine")  # a ProcessKill fault
+    if kill_at is not None:
+        process.simulator.set_monitor(
+            lambda context: kill_self() if context.get_time() >= kill_at else None)
     with Heartbeat(url, process.context.get_time, sample_period_s(scenario)):
         wait_for_command(process, wait_s)
         process.start()

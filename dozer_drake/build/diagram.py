@@ -33,6 +33,7 @@ LOGGED_OUTPUTS = {
     "edge_force": (MACHINE, "true_edge_force"),
     "edge_generalized_force": (MACHINE, "true_edge_generalized_force"),
     "fault": (CONTROLLER, "fault"),
+    "driver_command": (MACHINE, "true_spool_command"),
 }
 CONTROLLER_LOGGED_OUTPUTS = {
     "test_law": {"joint_reference": (CONTROLLER, "joint_reference")},

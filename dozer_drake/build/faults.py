@@ -53,6 +53,23 @@ def solver_failure_windows(scenario: Scenario) -> list[tuple[float, float]]:
     return [(f.start_s, f.end_s) for f in scenario.faults if isinstance(f, SolverFailure)]
 
 
+def kill_time_s(scenario: Scenario, process: str) -> float | None:
+    """When the scenario kills this process ("controller" or "machine"; the earliest of its
+    `ProcessKill` entries), None if never."""
+    times = [f.at_s for f in scenario.faults
+             if isinstance(f, ProcessKill) and f.process == process]
+    return min(times) if times else None
+
+
+def kill_self() -> None:
+    """Ends this process as a kill would (SIGKILL: no outputs, no clean-up), for a
+    `ProcessKill` across LCM."""
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
 def signal_period_s(scenario: Scenario, signal: str) -> float:
     """How often the signal's messages come: the sensors' period, or the command's Ts."""
     if signal == COMMAND:

@@ -147,6 +147,7 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
       true_edge_force: [f_x, f_z] on the edge (N).
       true_edge_generalized_force: that force as generalized forces (N or N m per velocity).
       true_supply_pressure: the supply pressure at the valve (Pa).
+      true_spool_command: the valve driver's command to the pilot stage (normalised).
       true_cut_depth: the edge's depth below the original ground (m); only with soil.enabled.
     """
     check_physics(scenario)
@@ -246,7 +247,8 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
              "edge_force": edge_load.GetOutputPort(
                  "edge_force" if scenario.soil.enabled else "y0"),
              "edge_generalized_force": edge_force.GetOutputPort("generalized_force"),
-             "supply_pressure": hydraulics.GetOutputPort("supply_pressure")}
+             "supply_pressure": hydraulics.GetOutputPort("supply_pressure"),
+             "spool_command": driver.GetOutputPort("spool_command")}
     if scenario.soil.enabled:
         truth["cut_depth"] = edge_load.GetOutputPort("cut_depth")
     for name, port in truth.items():

@@ -25,6 +25,7 @@ from dozer_drake.build.diagram import (
     add_solve_logger,
     logged_outputs,
 )
+from dozer_drake.build.faults import add_command_faults, connect_signal
 from dozer_drake.build.machine import COMMAND_INPUTS, build_machine
 from dozer_drake.bus.channels import COMMAND_CHANNEL, SENSED_SIGNALS, channel
 from dozer_drake.bus.codec import CommandDecoder, CommandEncoder, SignalDecoder, SignalEncoder
@@ -58,8 +59,11 @@ def build_machine_process(scenario: Scenario, lcm: DrakeLcmInterface, meshcat=No
                      LcmSubscriberSystem.Make(COMMAND_CHANNEL, valve_command_t, lcm))
     decoder = add("command_decoder", CommandDecoder())
     builder.Connect(subscriber.get_output_port(), decoder.get_input_port())
-    for name in COMMAND_INPUTS:
-        builder.Connect(decoder.GetOutputPort(name), machine.GetInputPort(name))
+    # The command's faults act where it enters the machine, as in-process.
+    received = add_command_faults(builder, scenario, *(decoder.GetOutputPort(name)
+                                                       for name in COMMAND_INPUTS))
+    for name, port in zip(COMMAND_INPUTS, received, strict=True):
+        builder.Connect(port, machine.GetInputPort(name))
     period = sample_period_s(scenario)
     for name in SENSED_SIGNALS:
         if not machine.HasOutputPort(name):
@@ -87,10 +91,11 @@ def build_machine_process(scenario: Scenario, lcm: DrakeLcmInterface, meshcat=No
 
 
 def controller_channels(controller: Diagram) -> dict[str, str]:
-    """The channel of each of the controller's input ports, by port name."""
-    return {controller.get_input_port(i).get_name():
-            channel(controller.get_input_port(i).get_name())
-            for i in range(controller.num_input_ports())}
+    """The channel of each of the controller's input ports, by port name (a "<name>_stamp"
+    port reads the stamp of its signal's channel)."""
+    names = [controller.get_input_port(i).get_name()
+             for i in range(controller.num_input_ports())]
+    return {name: channel(name) for name in names if not name.endswith("_stamp")}
 
 
 def build_controller_process(scenario: Scenario, lcm: DrakeLcmInterface) -> Diagram:
@@ -107,7 +112,9 @@ def build_controller_process(scenario: Scenario, lcm: DrakeLcmInterface) -> Diag
                          LcmSubscriberSystem.Make(channel_name, signal_t, lcm))
         decoder = add(f"{name}_decoder", SignalDecoder(controller.GetInputPort(name).size()))
         builder.Connect(subscriber.get_output_port(), decoder.get_input_port())
-        builder.Connect(decoder.GetOutputPort("value"), controller.GetInputPort(name))
+        # The sensors' faults act where they enter the controller, as in-process.
+        connect_signal(builder, scenario, name, decoder.GetOutputPort("value"),
+                       decoder.GetOutputPort("stamp"), controller)
     encoder = add("command_encoder", CommandEncoder())
     for name in COMMAND_INPUTS:
         builder.Connect(controller.GetOutputPort(name), encoder.GetInputPort(name))

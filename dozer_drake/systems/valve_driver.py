@@ -32,9 +32,11 @@ def watchdog_gain(age_s: float, watchdog_s: float, ramp_s: float) -> float:
 
 
 def valid_command(command: float, stamp: np.ndarray) -> bool:
-    """A command the driver may act on: a finite command and time stamp, and a sequence number
-    >= 1 (0 is the empty message a subscriber holds before any arrives)."""
-    return bool(math.isfinite(command) and np.all(np.isfinite(stamp)) and stamp[SEQUENCE] >= 1)
+    """A command the driver may act on: a finite command in the controller's range [-1, 1]
+    (a garbled one reads as anything), a finite time stamp, and a sequence number >= 1 (0 is
+    the empty message a subscriber holds before any arrives)."""
+    return bool(math.isfinite(command) and abs(command) <= 1.0 and np.all(np.isfinite(stamp))
+                and stamp[SEQUENCE] >= 1)
 
 
 class ValveDriver(LeafSystem):
@@ -44,7 +46,7 @@ class ValveDriver(LeafSystem):
     Its output is the command it was sent, passed straight through while that command is valid
     (`valid_command`), fresh and allowed; so, with a controller that sends one every sample
     time, the valve sees exactly the controller's commands. Otherwise:
-      - a non-finite command or stamp is ignored: the driver acts on the latest valid command
+      - a non-finite or out-of-range command or stamp is ignored: the driver acts on the latest valid command
         it latched (discrete state, sampled at the controller's sample times);
       - stale (its stamp older than the watchdog time, settings.watchdog_periods sample times,
         on the machine's clock): the command ramps linearly to centre over settings.ramp_s and
