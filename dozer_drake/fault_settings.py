@@ -223,6 +223,10 @@ class FaultHandling:
     """A joint or pressure reading that repeats bit for bit (fresh stamps) this long is frozen,
     in (0, 5] s; checked with sensors.enabled only (their noise never repeats; the exact
     signals of a simulation may hold still)."""
+    jump_rad: float = 0.01
+    """The joint angle may differ from what its rate predicts from the last valid reading by
+    this much (rad; plus what `systems.input_monitor.ACCELERATION_BOUND` allows over the time
+    since), in (0, 1]: a spike inside the joint's range is caught by it."""
     max_fallback_samples: int = 3
     """Consecutive failed solves (each applying the shifted plan) before the controller
     commands centre, in [0, 100]."""
@@ -235,6 +239,8 @@ class FaultHandling:
                  "FaultHandling.coast_s", "[0, 5] s", self.coast_s)
         _require(math.isfinite(self.freeze_s) and 0 < self.freeze_s <= 5,
                  "FaultHandling.freeze_s", "(0, 5] s", self.freeze_s)
+        _require(math.isfinite(self.jump_rad) and 0 < self.jump_rad <= 1,
+                 "FaultHandling.jump_rad", "(0, 1] rad", self.jump_rad)
         _require(isinstance(self.max_fallback_samples, int)
                  and 0 <= self.max_fallback_samples <= 100,
                  "FaultHandling.max_fallback_samples", "an integer in [0, 100]",

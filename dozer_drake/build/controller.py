@@ -99,7 +99,8 @@ class _Inputs:
         monitor = self._builder.AddNamedSystem(f"monitor_{name}", InputMonitor(
             size, sensors.sample_period_s, scenario.nmpc.timing.sample_time_s,
             *input_range(scenario, name, size), scenario.fault_handling,
-            check_freeze=sensors.enabled and name in ("joint", "pressures")))
+            check_freeze=sensors.enabled and name in ("joint", "pressures"),
+            rate_pair=(0, 1) if name == "joint" else None))
         self._builder.Connect(monitor.GetOutputPort("status"),
                               self._supervisor.GetInputPort(f"{name}_status"))
         return monitor

@@ -13,15 +13,35 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from dozer_drake.control.records import FIELD_NAMES, RECORD_SIZE
 from dozer_drake.fault_settings import FaultHandling
 
-OK, GAP, STALE, NAN, RANGE, FROZEN, SOLVER, PEER_LOST = range(8)
+OK, GAP, STALE, NAN, RANGE, FROZEN, SOLVER, PEER_LOST, JUMP = range(9)
 """Fault codes. GAP (messages missing between two checks) is reported, the newest message
 still used; STALE (no message younger than the age limit, or none yet), NAN, RANGE and FROZEN
-make the input invalid (coasted); SOLVER: failed solves in a row; PEER_LOST: every input
-stale at once (the machine is gone)."""
+make the input invalid (coasted), and so does JUMP (a value off what its own rate predicts
+from the last valid one); SOLVER: failed solves in a row; PEER_LOST: every input stale at
+once (the machine is gone)."""
 
-CODE_NAMES = ("ok", "gap", "stale", "nan", "range", "frozen", "solver_failure", "peer_lost")
+CODE_NAMES = ("ok", "gap", "stale", "nan", "range", "frozen", "solver_failure", "peer_lost",
+              "jump")
 
-INVALID = (STALE, NAN, RANGE, FROZEN)
+INVALID = (STALE, NAN, RANGE, FROZEN, JUMP)
+
+ACCELERATION_BOUND = 10.0
+"""What the jump check allows a value's rate to change by (its unit per s^2; rad/s^2 for the
+joint): the tolerance grows with the time since the last valid value, so that a value that
+comes back after a long fault is taken again."""
+
+
+def jump_tolerance(base: float, elapsed_s: float) -> float:
+    """How far a value may be from its prediction after elapsed_s since the last valid one."""
+    return base + 0.5 * ACCELERATION_BOUND * elapsed_s**2
+
+
+def predicted(previous: np.ndarray, value: np.ndarray, pair: tuple[int, int],
+              elapsed_s: float) -> float:
+    """The value pair[0] predicted from the last valid message by the trapezoid of its rate
+    pair[1] over elapsed_s."""
+    i, j = pair
+    return previous[i] + 0.5 * (previous[j] + value[j]) * elapsed_s
 """The codes of an input the controller must not read (it reads the last valid value)."""
 
 
@@ -57,12 +77,19 @@ class InputMonitor(LeafSystem):
       value: the input if valid now, else the last valid value.
       status: [code, since (s): the check that found the current invalid state (NaN: valid)].
     Discrete state: [last valid value (size)], [code, since, sequence at the last check,
-      time the value began repeating (NaN: it changed)].
+      time the value began repeating (NaN: it changed), time of the last valid check (NaN:
+      none yet)].
+    With rate_pair, a value further from its prediction (`predicted`) than `jump_tolerance`
+    (settings.jump_rad) is a JUMP.
     """
 
     def __init__(self, size: int, period_s: float, check_period_s: float, low, high,
-                 settings: FaultHandling, check_freeze: bool):
+                 settings: FaultHandling, check_freeze: bool,
+                 rate_pair: tuple[int, int] | None = None):
+        """rate_pair: (value, its rate) indices for the jump check (the joint's [theta1,
+        theta1_dot]); None: no jump check."""
         super().__init__()
+        self._pair, self._jump = rate_pair, settings.jump_rad
         self._n = size
         self._max_age_s = settings.max_age_periods * period_s
         self._expected_advance = round(check_period_s / period_s)
@@ -72,7 +99,7 @@ class InputMonitor(LeafSystem):
         self._value = self.DeclareVectorInputPort("value", size)
         self._stamp = self.DeclareVectorInputPort("stamp", 2)
         self._valid = self.DeclareDiscreteState(size)
-        self._status = self.DeclareDiscreteState(np.array([OK, math.nan, 0.0, math.nan]))
+        self._status = self.DeclareDiscreteState(np.array([OK, math.nan, 0.0, math.nan, math.nan]))
         self.DeclarePeriodicDiscreteUpdateEvent(check_period_s, 0.0, self._check)
         self.DeclareVectorOutputPort("value", size, self._calc_value)
         self.DeclareVectorOutputPort(
@@ -83,6 +110,9 @@ class InputMonitor(LeafSystem):
         """The last valid value starts as the input's first (so a fault from t = 0 coasts on
         the initial reading, not on zeros)."""
         context.SetDiscreteState(self._valid, self._value.Eval(context))
+        status = context.get_discrete_state(self._status).get_value().copy()
+        status[4] = context.get_time()
+        context.SetDiscreteState(self._status, status)
 
     def _code(self, context) -> int:
         return message_code(self._value.Eval(context), self._stamp.Eval(context),
@@ -91,10 +121,15 @@ class InputMonitor(LeafSystem):
     def _check(self, context, discrete_state):
         t = context.get_time()
         value, stamp = self._value.Eval(context), self._stamp.Eval(context)
-        _, since, last_sequence, repeating_since = context.get_discrete_state(
+        _, since, last_sequence, repeating_since, valid_at = context.get_discrete_state(
             self._status).get_value()
         code = self._code(context)
         previous = context.get_discrete_state(self._valid).get_value()
+        if code == OK and self._pair is not None and not math.isnan(valid_at):
+            elapsed = t - valid_at
+            if abs(value[self._pair[0]] - predicted(previous, value, self._pair, elapsed)) \
+                    > jump_tolerance(self._jump, elapsed):
+                code = JUMP
         if code == OK and stamp[0] > last_sequence and np.array_equal(value, previous):
             repeating_since = t if math.isnan(repeating_since) else repeating_since
             if t - repeating_since >= self._freeze_s:
@@ -106,14 +141,14 @@ class InputMonitor(LeafSystem):
         if code in INVALID:
             since = t if math.isnan(since) else since
         else:
-            since = math.nan
+            since, valid_at = math.nan, t
             discrete_state.get_mutable_vector(self._valid).SetFromVector(value)
         discrete_state.get_mutable_vector(self._status).SetFromVector(
-            [code, since, max(stamp[0], last_sequence), repeating_since])
+            [code, since, max(stamp[0], last_sequence), repeating_since, valid_at])
 
     def _calc_value(self, context, output: BasicVector):
         code = context.get_discrete_state(self._status).GetAtIndex(0)
-        if code != FROZEN and self._code(context) == OK:
+        if code not in (FROZEN, JUMP) and self._code(context) == OK:
             output.SetFromVector(self._value.Eval(context))
         else:
             output.SetFromVector(context.get_discrete_state(self._valid).get_value())
