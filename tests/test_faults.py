@@ -30,6 +30,7 @@ from dozer_drake.fault_settings import (
 from dozer_drake.loading import load_scenario
 from dozer_drake.systems.fault_injection import FaultInjector, SampleStamp, sample_stamp
 from dozer_drake.systems.input_monitor import (
+    ACCELERATION_BOUND,
     GAP,
     JUMP,
     NAN,
@@ -210,7 +211,7 @@ def test_a_jump_off_what_the_rate_predicts_is_flagged():
     settings = FaultHandling()
     # From 0.2 rad at rest at t = 0 to t = 0.04 at 0.5 rad/s: the trapezoid predicts 0.21.
     prediction = 0.2 + 0.5 * (0.0 + 0.5) * 0.04
-    tolerance = settings.jump_rad + 0.5 * 10.0 * 0.04**2
+    tolerance = settings.jump_rad + 0.5 * ACCELERATION_BOUND * 0.04**2
     ok, _ = _monitor([prediction + 0.99 * tolerance, 0.5], [5.0, 0.04], 0.04,
                      rate_pair=(0, 1), previous=[0.2, 0.0])
     jump, _ = _monitor([prediction + 1.01 * tolerance, 0.5], [5.0, 0.04], 0.04,
@@ -271,9 +272,10 @@ def test_a_sensor_dropout_coasts_then_centres_then_tracks_again():
     last = 0.49
     stale_at = TS * math.ceil((last + handling.max_age_periods * H) / TS + 1e-9)
     safe_at = stale_at + handling.coast_s
-    # A logged sample shows what was held before that instant's updates.
+    # A logged sample shows the state held before that instant's updates (the check's flag
+    # one log period later); the safe state is decided on the sample's time itself.
     assert _first(t, fault[:, 0] == STALE) == pytest.approx(stale_at + 0.01, abs=1e-9)
-    assert _first(t, fault[:, 2] > 0) == pytest.approx(safe_at + 0.01, abs=1e-9)
+    assert _first(t, fault[:, 2] > 0) == pytest.approx(safe_at, abs=1e-9)
     safe = fault[:, 2] > 0
     assert np.all(result.logs["command"][safe, 0] == 0.0)
     # The first check after the window ends finds a fresh message.

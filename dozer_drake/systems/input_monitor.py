@@ -25,10 +25,12 @@ CODE_NAMES = ("ok", "gap", "stale", "nan", "range", "frozen", "solver_failure", 
 
 INVALID = (STALE, NAN, RANGE, FROZEN, JUMP)
 
-ACCELERATION_BOUND = 10.0
-"""What the jump check allows a value's rate to change by (its unit per s^2; rad/s^2 for the
-joint): the tolerance grows with the time since the last valid value, so that a value that
-comes back after a long fault is taken again."""
+ACCELERATION_BOUND = 1.0
+"""How the jump check's tolerance grows with the time since the last valid value (its unit
+per s^2; rad/s^2 for the joint), so that a value that comes back after a long fault is taken
+again. Not the arm's own bound (it accelerates at up to ~10 rad/s^2): the trapezoid of the rate
+is near exact between two checks, and a spike must stay caught for longer than
+fault_handling.coast_s (0.05 rad for 0.28 s)."""
 
 
 def jump_tolerance(base: float, elapsed_s: float) -> float:
@@ -118,6 +120,17 @@ class InputMonitor(LeafSystem):
         return message_code(self._value.Eval(context), self._stamp.Eval(context),
                             context.get_time(), self._max_age_s, self._low, self._high)
 
+    def _jumped(self, context, value: np.ndarray) -> bool:
+        """Whether the value is further from its prediction from the last valid one than
+        `jump_tolerance` (False without a rate pair or a valid value yet)."""
+        valid_at = context.get_discrete_state(self._status).GetAtIndex(4)
+        if self._pair is None or math.isnan(valid_at):
+            return False
+        elapsed = context.get_time() - valid_at
+        previous = context.get_discrete_state(self._valid).get_value()
+        return bool(abs(value[self._pair[0]] - predicted(previous, value, self._pair, elapsed))
+                    > jump_tolerance(self._jump, elapsed))
+
     def _check(self, context, discrete_state):
         t = context.get_time()
         value, stamp = self._value.Eval(context), self._stamp.Eval(context)
@@ -125,11 +138,8 @@ class InputMonitor(LeafSystem):
             self._status).get_value()
         code = self._code(context)
         previous = context.get_discrete_state(self._valid).get_value()
-        if code == OK and self._pair is not None and not math.isnan(valid_at):
-            elapsed = t - valid_at
-            if abs(value[self._pair[0]] - predicted(previous, value, self._pair, elapsed)) \
-                    > jump_tolerance(self._jump, elapsed):
-                code = JUMP
+        if code == OK and self._jumped(context, value):
+            code = JUMP
         if code == OK and stamp[0] > last_sequence and np.array_equal(value, previous):
             repeating_since = t if math.isnan(repeating_since) else repeating_since
             if t - repeating_since >= self._freeze_s:
@@ -148,8 +158,9 @@ class InputMonitor(LeafSystem):
 
     def _calc_value(self, context, output: BasicVector):
         code = context.get_discrete_state(self._status).GetAtIndex(0)
-        if code not in (FROZEN, JUMP) and self._code(context) == OK:
-            output.SetFromVector(self._value.Eval(context))
+        value = self._value.Eval(context)
+        if code != FROZEN and self._code(context) == OK and not self._jumped(context, value):
+            output.SetFromVector(value)
         else:
             output.SetFromVector(context.get_discrete_state(self._valid).get_value())
 
