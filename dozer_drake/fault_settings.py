@@ -47,7 +47,10 @@ class _Window:
     """When it ends (s), > start_s; .inf: never."""
 
     def active(self, t: float) -> bool:
-        """Whether the fault acts on a message sampled at t: start_s <= t < end_s."""
+        """Whether the fault acts on a message sampled at t: start_s <= t < end_s, t taken
+        to the nearest ns (a stamp decoded from LCM's integer microseconds may fall a hair
+        short of the sample time it stands for)."""
+        t = round(t, 9)
         return self.start_s <= t < self.end_s
 
 

@@ -101,10 +101,11 @@ def test_a_message_of_the_wrong_size_reads_as_invalid_and_none_yet_as_zero():
     assert np.all(np.isnan(decoder.GetOutputPort("value").Eval(context)))
 
 
-def _lockstep_over_memq(scenario, record=None):
+def _lockstep_over_memq(scenario, record=None, controller_logs: dict | None = None):
     """The two process diagrams on one memq:// LCM, stepped as the processes step: the machine
     to each sensor sample, the controller through it (every message written to the LCM log
-    `record` if given, as lcm-logger would)."""
+    `record` if given, as lcm-logger would; the controller's logs into `controller_logs` if
+    given)."""
     from dozer_drake.apps.controller_process import ControllerProcess
     from dozer_drake.apps.machine_process import MachineProcess
 
@@ -127,7 +128,38 @@ def _lockstep_over_memq(scenario, record=None):
         controller.step()
         lcm.HandleSubscriptions(0)
     machine.advance_to(scenario.duration_s)
+    if controller_logs is not None:
+        from dozer_drake.bus.processes import collect_logs
+
+        controller_logs.update(collect_logs(controller.diagram, controller.context))
     return machine.result(), machine.bus_report()
+
+
+def test_faults_act_across_the_two_processes_as_in_process():
+    """The same `faults:` entries injected where the signals enter each process (a NaN burst
+    on the pressures in the controller process, lost commands in the machine process): the
+    controller flags the same faults at the same samples, and the valve driver receives the
+    same commands."""
+    from dozer_drake.loading import load_scenario
+
+    scenario = load_scenario("stationary", overrides={
+        "duration_s": 0.6, "nmpc.timing.deadline_ms": math.inf,
+        "faults": "[!SensorNan {sensor: pressures, start_s: 0.1, end_s: 0.2},"
+                  " !MessageLoss {channel: valve_command, start_s: 0.25, end_s: 0.5,"
+                  " probability: 0.5}]"})
+    in_process = dozer_drake.simulate(scenario)
+    controller_logs = {}
+    over_bus, bus = _lockstep_over_memq(scenario, controller_logs=controller_logs)
+    flagged = controller_logs["fault"]  # it steps to just after its last sample
+    np.testing.assert_array_equal(flagged, in_process.logs["fault"][:len(flagged)])
+    assert set(in_process.logs["fault"][:, 0].astype(int)) >= {3}  # NaN flagged
+    assert bus["command_sequence_gaps"] == 0  # lost after the subscriber, not on the bus
+    lost = in_process.logs["driver_command"][:, 0] != in_process.logs["command"][:, 0]
+    assert np.any(lost)  # some commands lost: the driver held the previous one
+    np.testing.assert_allclose(over_bus.logs["driver_command"][1:],
+                               in_process.logs["driver_command"][1:], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(over_bus.logs["edge_position"], in_process.logs["edge_position"],
+                               rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("name, overrides, edge_tolerance_m, command_tolerance", [
