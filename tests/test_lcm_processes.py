@@ -50,18 +50,29 @@ def _wait_for_line(process: subprocess.Popen, pattern: str, timeout_s: float = 1
     raise AssertionError(f"{process.args[3]} ended before {pattern!r}: {process.stderr.read()}")
 
 
-def _kill_one_mid_run(out: Path, url: str, victim: str) -> tuple[subprocess.Popen, ...]:
+KILL_AT_S = 1.0
+"""When a `faults:` entry kills a process (simulated time)."""
+
+
+def _kill_one_mid_run(out: Path, url: str, victim: str,
+                      how: str = "signal") -> tuple[subprocess.Popen, ...]:
     """Starts the controller and the machine, kills `victim` ("controller" or "machine") 1 s
-    after the machine's clock has started, and returns both once the other one ended."""
-    processes = {"controller": _start("controller", out, url, "--quiet"),
-                 "machine": _start("machine", out, url)}
+    after the machine's clock has started, and returns both once the other one ended. how:
+    "signal" (SIGKILL from here) or "faults" (a `ProcessKill` entry given to both processes:
+    the victim kills itself at KILL_AT_S of simulated time)."""
+    extra = ([f"--set=faults=[!ProcessKill {{process: {victim}, at_s: {KILL_AT_S}}}]"]
+             if how == "faults" else [])
+    processes = {"controller": _start("controller", out, url, "--quiet", *extra),
+                 "machine": _start("machine", out, url, *extra)}
     survivor = processes["machine" if victim == "controller" else "controller"]
     try:
         _wait_for_line(processes["machine"], "running")
-        time.sleep(1.0)  # commands flowing
-        assert processes[victim].poll() is None
-        processes[victim].send_signal(signal.SIGKILL)
-        processes[victim].wait(30)
+        if how == "signal":
+            time.sleep(1.0)  # commands flowing
+            assert processes[victim].poll() is None
+            processes[victim].send_signal(signal.SIGKILL)
+        processes[victim].wait(60)
+        assert processes[victim].returncode == -signal.SIGKILL
         survivor.wait(180)
     finally:
         for process in processes.values():
@@ -70,9 +81,11 @@ def _kill_one_mid_run(out: Path, url: str, victim: str) -> tuple[subprocess.Pope
     return processes["controller"], processes["machine"]
 
 
-def test_when_the_controller_dies_the_driver_centres_the_spool_and_the_blade_holds(tmp_path):
+@pytest.mark.parametrize("how", ["signal", "faults"])
+def test_when_the_controller_dies_the_driver_centres_the_spool_and_the_blade_holds(tmp_path,
+                                                                                    how):
     out = tmp_path / "out"
-    _, machine = _kill_one_mid_run(out, _url(0), "controller")
+    _, machine = _kill_one_mid_run(out, _url(0 if how == "signal" else 2), "controller", how)
     assert machine.returncode == 0, machine.stderr.read()
     bus = json.loads((out / "bus_machine.json").read_text())
     series = np.load(out / "timeseries.npz")
@@ -91,9 +104,10 @@ def test_when_the_controller_dies_the_driver_centres_the_spool_and_the_blade_hol
     assert np.ptp(edge_z[after]) < 0.005
 
 
-def test_when_the_machine_dies_the_controller_reports_it_within_two_sample_times(tmp_path):
+@pytest.mark.parametrize("how", ["signal", "faults"])
+def test_when_the_machine_dies_the_controller_reports_it_within_two_sample_times(tmp_path, how):
     out = tmp_path / "out"
-    controller, _ = _kill_one_mid_run(out, _url(1), "machine")
+    controller, _ = _kill_one_mid_run(out, _url(1 if how == "signal" else 3), "machine", how)
     stderr = controller.stderr.read()
     assert controller.returncode == LOST_PEER_STATUS, stderr
     found = re.search(r"lost the machine: no message from the machine for (\d+) ms", stderr)
