@@ -158,9 +158,9 @@ BOUNDARY_CASES = {
 @pytest.mark.parametrize("case", BOUNDARY_CASES)
 def test_the_root_connects_exactly_the_boundary(case):
     """Between the two halves: each controller input from the machine output of its name (a
-    sensor-side one, never a truth signal), the valve command (with its stamp and reference)
-    back; everything else at the root is a logger reading an exported port, and the root
-    exports nothing."""
+    sensor-side one, never a truth signal) with its sample's stamp, the valve command (with
+    its stamp and reference) back; everything else at the root is a logger reading an
+    exported port (without faults: no injector), and the root exports nothing."""
     from pydrake.systems.primitives import VectorLogSink
 
     from dozer_drake.build.machine import COMMAND_INPUTS
@@ -179,13 +179,18 @@ def test_the_root_connects_exactly_the_boundary(case):
                       sink.get_name(), sink.get_input_port(i).get_name()))
     inputs = [controller.get_input_port(i).get_name()
               for i in range(controller.num_input_ports())]
-    assert crossing == {("machine", n, "controller", n) for n in inputs} | {
-        ("controller", n, "machine", n) for n in COMMAND_INPUTS}
+    # Each checked input's stamp (<name>_stamp) from the root's SampleStamp: what its LCM
+    # message would carry.
+    signals = [n for n in inputs if not n.endswith("_stamp")]
+    assert crossing == {("machine", n, "controller", n) for n in signals} | {
+        ("controller", n, "machine", n) for n in COMMAND_INPUTS} | {
+        ("sample_stamp", "stamp", "controller", n) for n in inputs if n.endswith("_stamp")}
     assert not [n for n in inputs if n.startswith("true_")]
     # The valve command with its stamp and reference, fed above.
     assert [machine.get_input_port(i).get_name()
             for i in range(machine.num_input_ports())] == list(COMMAND_INPUTS)
-    others = [s for s in diagram.GetSystems() if s.get_name() not in halves]
+    others = [s for s in diagram.GetSystems()
+              if s.get_name() not in halves | {"sample_stamp"}]
     assert all(isinstance(s, VectorLogSink) for s in others) and len(others) == logged
     assert diagram.num_input_ports() == 0 and diagram.num_output_ports() == 0
 
