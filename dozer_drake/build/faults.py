@@ -25,7 +25,8 @@ from dozer_drake.systems.fault_injection import FaultInjector
 
 MONITORED = SIGNALS
 """The controller inputs an InputMonitor checks: the machine's signals. The world sensors'
-messages (laser, gnss_blade, gnss_cab) carry their own stamps and validity, which the EKF gates itself."""
+messages (laser, gnss_blade, gnss_cab) carry their own stamps and validity, which the EKF
+gates itself."""
 
 STREAMS = {name: 100 + i for i, name in enumerate(SIGNALS + (COMMAND,))}
 """The draw stream of each signal's injector (`systems.fault_injection.draw`)."""
