@@ -202,9 +202,9 @@ def test_closed_loop_into_the_stroke_end_keeps_the_blade_safe():
     """The plant (MultibodyPlant, hydraulics, valve) and the NMPC, the reference rising to
     0.5 mm below the highest edge elevation the stroke allows (a reference the scenario
     accepts): the blade runs into the full-retraction stop, where the solves' rollouts diverge
-    and they fall back. The run goes on, the command stays finite in [-1, 1], the piston inside
-    the stroke up to the stop's deflection, and the pressures between the make-up valve's
-    and the relief valve's limits."""
+    and they fall back (and the controller centres once too many fail in a row). The run goes
+    on, the command stays finite in [-1, 1], the piston inside the stroke up to the stop's
+    deflection, and the pressures between the make-up valve's and the relief valve's limits."""
     arm, cyl = P.arm, P.cylinder
     hi = JOINT_RANGE[1]
     top = kinematics.edge_in_world(arm, [0.0, 0.0, 0.0], hi)[1] - 0.5e-3
@@ -227,7 +227,12 @@ def test_closed_loop_into_the_stroke_end_keeps_the_blade_safe():
     deflection = 2.0 * (cyl.relief_pressure_pa * cyl.area_a_m2 + weight) / (
         cyl.end_stop_stiffness_n_m)
     piston = logs["piston"][:, 0]
-    assert np.min(piston) < 0.01  # within 1 cm of full retraction (x = 0)
+    # Near full retraction (x = 0) the solves fail in a row: after
+    # fault_handling.max_fallback_samples of them the controller centres the valve (its safe
+    # state, logged), a few cm short of the stop.
+    assert np.min(piston) < 0.05
+    fault = logs["fault"]
+    assert np.any((fault[:, 2] > 0) & (fault[:, 3] > scenario.fault_handling.max_fallback_samples))
     assert -deflection <= np.min(piston) and np.max(piston) <= cyl.stroke_m + deflection
     # A chamber falls below the return pressure only by the make-up valve's depression at its
     # flow, 0.5 MPa at the rated flow Q_N (the conductance's definition); it rises above the
