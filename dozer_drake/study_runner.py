@@ -101,10 +101,16 @@ class RunSpec:
                 "overrides": json.dumps(self.values)}
 
 
+TEXT_METRICS = ("fault_outcome", "fault_kinds")
+"""Texts kept in the results table: what a run's faults did, named (`analysis.faults`)."""
+
+
 def scalar_metrics(metrics: dict) -> dict:
-    """The metrics that are one number each (lists, texts and option tables left out)."""
+    """The metrics that are one number each (lists, option tables and texts left out, but
+    `TEXT_METRICS`)."""
     return {name: value for name, value in metrics.items()
-            if value is None or (isinstance(value, (int, float)) and name != "scenario")}
+            if value is None or name in TEXT_METRICS
+            or (isinstance(value, (int, float)) and name != "scenario")}
 
 
 _BASE_TEXTS: dict[str, str] = {}

@@ -76,7 +76,8 @@ class InputMonitor(LeafSystem):
       value: the signal (size values).
       stamp: [sequence, time (s)] of its message.
     Output ports:
-      value: the input if valid now, else the last valid value.
+      value: the input if valid now, else the last valid value (with rate_pair, its value
+        extrapolated on its rate from the last valid check).
       status: [code, since (s): the check that found the current invalid state (NaN: valid)].
     Discrete state: [last valid value (size)], [code, since, sequence at the last check,
       time the value began repeating (NaN: it changed), time of the last valid check (NaN:
@@ -161,8 +162,15 @@ class InputMonitor(LeafSystem):
         value = self._value.Eval(context)
         if code != FROZEN and self._code(context) == OK and not self._jumped(context, value):
             output.SetFromVector(value)
-        else:
-            output.SetFromVector(context.get_discrete_state(self._valid).get_value())
+            return
+        coasted = context.get_discrete_state(self._valid).get_value().copy()
+        valid_at = context.get_discrete_state(self._status).GetAtIndex(4)
+        if self._pair is not None and not math.isnan(valid_at):
+            # The blade keeps moving under the controller's commands: the angle coasts on its
+            # last valid rate (a held angle would have the NMPC chase a blade that moved).
+            i, j = self._pair
+            coasted[i] += coasted[j] * (context.get_time() - valid_at)
+        output.SetFromVector(coasted)
 
 
 FALLBACK, TIME_S = FIELD_NAMES.index("fallback"), FIELD_NAMES.index("time_s")
