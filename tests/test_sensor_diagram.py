@@ -29,7 +29,8 @@ def _names(scenario) -> set[str]:
 
 def _upstream(diagram, path: str, port: str) -> str:
     """The path of the leaf system whose output feeds input `port` of the system at `path`,
-    followed across the subdiagrams' exported inputs and outputs."""
+    followed across the subdiagrams' exported inputs and outputs and through the systems that
+    pass a signal on unchanged while it is valid."""
     names = path.split("/")
     chain = [diagram]
     for level in range(len(names)):
@@ -52,6 +53,12 @@ def _upstream(diagram, path: str, port: str) -> str:
     while isinstance(source_system, Diagram):  # an output the source exports: go down
         source_system, j = source_system.get_output_port_locator(j)
         found.append(source_system.get_name())
+    # The controller's input monitors and its fault supervisor pass their signal through
+    # (systems.input_monitor): followed to what feeds them.
+    through = {"fault_supervisor": "command"}
+    leaf = found[-1]
+    if leaf.startswith("monitor_") or leaf in through:
+        return _upstream(diagram, "/".join(found), through.get(leaf, "value"))
     return "/".join(found)
 
 
