@@ -99,11 +99,23 @@ class _Inputs:
         monitor = self._builder.AddNamedSystem(f"monitor_{name}", InputMonitor(
             size, sensors.sample_period_s, scenario.nmpc.timing.sample_time_s,
             *input_range(scenario, name, size), scenario.fault_handling,
-            check_freeze=sensors.enabled and name in ("joint", "pressures"),
+            check_freeze=_reading_is_noisy(sensors, name),
             rate_pair=(0, 1) if name == "joint" else None))
         self._builder.Connect(monitor.GetOutputPort("status"),
                               self._supervisor.GetInputPort(f"{name}_status"))
         return monitor
+
+
+def _reading_is_noisy(sensors, name: str) -> bool:
+    """Whether a bit-identical repeat of `name`'s reading means a frozen sensor: only a noisy
+    reading changes at every sample (a noise-free one repeats legitimately while at rest)."""
+    if not sensors.enabled:
+        return False
+    if name == "joint":
+        return sensors.joint.angle_noise_rad > 0.0 or sensors.joint.rate_noise_rad_s > 0.0
+    if name == "pressures":
+        return sensors.pressure.noise_pa > 0.0
+    return False
 
 
 def joint_reference_trajectory(law: TestLaw) -> PiecewisePolynomial:
