@@ -105,9 +105,12 @@ class InputMonitor(LeafSystem):
         self._status = self.DeclareDiscreteState(np.array([OK, math.nan, 0.0, math.nan, math.nan]))
         self.DeclarePeriodicDiscreteUpdateEvent(check_period_s, 0.0, self._check)
         self.DeclareVectorOutputPort("value", size, self._calc_value)
+        # The status is the discrete state's: cached on it alone (by default an output is
+        # recomputed whenever time moves, i.e. on every derivative evaluation of the plant).
         self.DeclareVectorOutputPort(
             "status", 2, lambda context, output: output.SetFromVector(
-                context.get_discrete_state(self._status).get_value()[:2]))
+                context.get_discrete_state(self._status).get_value()[:2]),
+            prerequisites_of_calc={self.xd_ticket()})
 
     def initialize(self, context) -> None:
         """The last valid value starts as the input's first (so a fault from t = 0 coasts on
@@ -219,6 +222,7 @@ class FaultSupervisor(LeafSystem):
             self.DeclarePeriodicDiscreteUpdateEvent(sample_time_s, 0.0, self._count)
         self.DeclareVectorOutputPort("command", 1, self._calc_command)
         self.DeclareVectorOutputPort("fault", 4, self._calc_fault)
+        self._connected: list[int] | None = None
 
     def _fallbacks(self, context) -> float:
         if self._record is None:
@@ -236,8 +240,13 @@ class FaultSupervisor(LeafSystem):
         """The fault output's value."""
         # The latest sample: a decision changes only where the command does.
         t_k = self._ts * math.floor(context.get_time() / self._ts + 1e-9)
-        statuses = [port.Eval(context) if port.HasValue(context) else (OK, math.nan)
-                    for port in self._status]
+        if self._connected is None:
+            # Which status inputs are wired is fixed once the diagram is built; asked once
+            # (HasValue on every plant evaluation cost more than the decision).
+            self._connected = [i for i, port in enumerate(self._status) if port.HasValue(context)]
+        statuses = [(OK, math.nan)] * len(self._status)
+        for i in self._connected:
+            statuses[i] = self._status[i].Eval(context)
         fallbacks = self._fallbacks(context)
         safe = fallbacks > self._max_fallbacks
         code, index = (SOLVER, -1) if fallbacks > 0 else (OK, -1)
@@ -249,8 +258,7 @@ class FaultSupervisor(LeafSystem):
                     code, index, worst_since = int(input_code), i, since
             elif input_code != OK and code in (OK, SOLVER):
                 code, index = int(input_code), i
-        read = [status for status, port in zip(statuses, self._status, strict=True)
-                if port.HasValue(context)]
+        read = [statuses[i] for i in self._connected]
         if read and all(status[0] == STALE for status in read):
             code = PEER_LOST
         return np.array([code, index, float(safe), fallbacks])
