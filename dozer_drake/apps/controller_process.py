@@ -37,7 +37,7 @@ from dozer_drake.bus.channels import (
     QueuedLcm,
     process_lcm,
 )
-from dozer_drake.bus.codec import from_utime, to_utime
+from dozer_drake.bus.codec import from_utime, sample_index, to_utime
 from dozer_drake.bus.dozer_lcm import signal_t, valve_command_t
 from dozer_drake.bus.processes import (
     COMMAND_PUBLISH_OFFSET_S,
@@ -130,7 +130,7 @@ class ControllerProcess:
     def _on_signal(self, channel: str, data: bytes) -> None:
         utime = signal_t.decode(data).utime
         self.arrivals.setdefault(channel, []).append((utime, time.time()))
-        index = int(math.floor(from_utime(utime) / self.period_s + 0.5))
+        index = sample_index(from_utime(utime), self.period_s) - 1  # step_index counts from 0
         if index >= self.step_index:
             self.samples[channel].setdefault(index, data)
         self.received += 1
