@@ -6,9 +6,11 @@ controller's fault state, and centre once a fault has lasted too long.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dozer_drake.control.records import FIELD_NAMES, RECORD_SIZE
 from dozer_drake.fault_settings import FaultHandling
@@ -179,6 +181,18 @@ class InputMonitor(LeafSystem):
 FALLBACK, TIME_S = FIELD_NAMES.index("fallback"), FIELD_NAMES.index("time_s")
 
 
+class _Decision(NamedTuple):
+    """The supervisor's decision but for the coasting clock: the fault code and input index,
+    whether the failed solves alone make it safe, the failed solves in a row, and when each
+    invalid input became invalid (safe once the latest sample is settings.coast_s past one)."""
+
+    code: int = OK
+    index: int = -1
+    safe: bool = False
+    fallbacks: float = 0.0
+    invalid_since: tuple[float, ...] = ()
+
+
 def consecutive_fallbacks(record: np.ndarray, counted: np.ndarray) -> float:
     """Failed solves in a row up to this record, given counted = [count, time of the last
     record counted] (a record is counted once, whenever it is read)."""
@@ -220,9 +234,22 @@ class FaultSupervisor(LeafSystem):
         self._counted = self.DeclareDiscreteState(np.array([0.0, math.nan]))
         if nmpc:
             self.DeclarePeriodicDiscreteUpdateEvent(sample_time_s, 0.0, self._count)
-        self.DeclareVectorOutputPort("command", 1, self._calc_command)
-        self.DeclareVectorOutputPort("fault", 4, self._calc_fault)
-        self._connected: list[int] | None = None
+        # Everything but the coasting clock, cached on what it reads: the statuses and the
+        # solve record are discrete state upstream, so this runs at the samples, not on every
+        # derivative evaluation of the plant (the valve driver reads the command on each).
+        sources = {self.xd_ticket(), *(port.ticket() for port in self._status)}
+        if nmpc:
+            sources.add(self._record.ticket())
+        self._decision = self.DeclareCacheEntry(
+            "decision", ValueProducer(allocate=lambda: AbstractValue.Make(_Decision()),
+                                      calc=self._calc_decision),
+            prerequisites_of_calc=sources)
+        # The outputs read the time too (the latest sample's, for the coasting clock): a
+        # decision taken at t_k uses t_k even before that instant's updates.
+        timed = {self.time_ticket(), self._decision.ticket()}
+        self.DeclareVectorOutputPort("command", 1, self._calc_command,
+                                     prerequisites_of_calc=timed | {self._command.ticket()})
+        self.DeclareVectorOutputPort("fault", 4, self._calc_fault, prerequisites_of_calc=timed)
 
     def _fallbacks(self, context) -> float:
         if self._record is None:
@@ -236,36 +263,46 @@ class FaultSupervisor(LeafSystem):
             [self._fallbacks(context), record[TIME_S] if not math.isnan(record[TIME_S])
              else context.get_discrete_state(self._counted).GetAtIndex(1)])
 
-    def fault(self, context) -> np.ndarray:
-        """The fault output's value."""
-        # The latest sample: a decision changes only where the command does.
-        t_k = self._ts * math.floor(context.get_time() / self._ts + 1e-9)
-        if self._connected is None:
-            # Which status inputs are wired is fixed once the diagram is built; asked once
-            # (HasValue on every plant evaluation cost more than the decision).
-            self._connected = [i for i, port in enumerate(self._status) if port.HasValue(context)]
+    def _calc_decision(self, context, value: AbstractValue):
+        # Which status inputs are wired is fixed once the diagram is built; an unconnected
+        # one is an input the controller does not read.
+        connected = [i for i, port in enumerate(self._status) if port.HasValue(context)]
         statuses = [(OK, math.nan)] * len(self._status)
-        for i in self._connected:
+        for i in connected:
             statuses[i] = self._status[i].Eval(context)
         fallbacks = self._fallbacks(context)
-        safe = fallbacks > self._max_fallbacks
         code, index = (SOLVER, -1) if fallbacks > 0 else (OK, -1)
         worst_since = math.inf
+        invalid_since = []
         for i, (input_code, since) in enumerate(statuses):
             if input_code in INVALID:
-                safe = safe or t_k - since >= self._coast_s - 1e-9
+                invalid_since.append(since)
                 if since < worst_since:
                     code, index, worst_since = int(input_code), i, since
             elif input_code != OK and code in (OK, SOLVER):
                 code, index = int(input_code), i
-        read = [statuses[i] for i in self._connected]
+        read = [statuses[i] for i in connected]
         if read and all(status[0] == STALE for status in read):
             code = PEER_LOST
-        return np.array([code, index, float(safe), fallbacks])
+        value.set_value(_Decision(code, index, fallbacks > self._max_fallbacks, fallbacks,
+                                  tuple(invalid_since)))
+
+    def _safe(self, context, decision: _Decision) -> bool:
+        if decision.safe or not decision.invalid_since:
+            return decision.safe
+        # The latest sample: a decision changes only where the command does.
+        t_k = self._ts * math.floor(context.get_time() / self._ts + 1e-9)
+        return any(t_k - since >= self._coast_s - 1e-9 for since in decision.invalid_since)
+
+    def fault(self, context) -> np.ndarray:
+        """The fault output's value."""
+        decision = self._decision.Eval(context)
+        return np.array([decision.code, decision.index, float(self._safe(context, decision)),
+                         decision.fallbacks])
 
     def _calc_fault(self, context, output: BasicVector):
         output.SetFromVector(self.fault(context))
 
     def _calc_command(self, context, output: BasicVector):
-        safe = self.fault(context)[2] > 0
-        output.SetAtIndex(0, 0.0 if safe else self._command.Eval(context)[0])
+        safe = self._safe(context, self._decision.Eval(context))
+        output.SetAtIndex(0, 0.0 if safe else self._command.Eval(context).item(0))
