@@ -138,3 +138,58 @@ def test_the_supervisor_decides_once_per_sample_not_per_derivative_evaluation(mo
     assert derivative_evaluations > 20 * samples
     # One decision after each sample's update (the status changed), one before the first.
     assert len(decisions) <= samples + 1
+
+
+# The machine's systems read on every derivative evaluation, with the prerequisites their
+# outputs declare (the valve's and the cylinders' on their state, the edge force on its input).
+MACHINE_OUTPUTS = {"valve_driver": ("spool_command",),
+                   "valve": ("spool", "opening"),
+                   "hydraulics": ("joint_torque", "pressures", "piston", "cylinder_force",
+                                  "supply_pressure"),
+                   "edge_sensor": ("edge_position",),
+                   "edge_load": ("edge_force", "cut_depth")}
+
+
+def test_the_machine_outputs_equal_a_fresh_computation_at_every_evaluation():
+    """trench_soil's machine (the soil's load read on every evaluation) under a command that
+    changes at every sample: each output above, at every derivative evaluation and publish,
+    equals a fresh context's."""
+    from dozer_drake.build.lookup import find_system
+    from dozer_drake.build.machine import (build_machine, connect_command_replay,
+                                           set_machine_initial_state)
+    from dozer_drake.loading import load_scenario
+
+    scenario = load_scenario("trench_soil")
+    builder = DiagramBuilder()
+    machine = builder.AddNamedSystem("machine", build_machine(scenario))
+    times = TS * np.arange(10)
+    commands = 0.6 * np.sin(np.arange(10.0))
+    hold = connect_command_replay(builder, machine, times, commands)
+    checked = []
+    holder = {}
+
+    def check():
+        root = holder["simulator"].get_context()
+        for name, ports in MACHINE_OUTPUTS.items():
+            system = find_system(machine, name)
+            live = system.GetMyContextFromRoot(root)
+            for port in ports:
+                cached = system.GetOutputPort(port).Eval(live).copy()
+                np.testing.assert_array_equal(cached, fresh_output(system, live, port),
+                                              err_msg=f"{name}.{port} at {live.get_time()}")
+        checked.append(root.get_time())
+
+    reader = builder.AddNamedSystem("reader", Reader(1, TS / 4, check))
+    builder.Connect(machine.GetOutputPort("true_spool_command"), reader.get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    holder["simulator"] = simulator
+    context = simulator.get_mutable_context()
+    set_machine_initial_state(machine, machine.GetMyMutableContextFromRoot(context), scenario)
+    hold.SetVectorState(hold.GetMyMutableContextFromRoot(context), commands[:1])
+    simulator.Initialize()
+    simulator.AdvanceTo(times[-1])
+    assert len(checked) > 200
+    # The command moved the spool and the load acted: the checks saw the machine working.
+    valve = find_system(machine, "valve")
+    assert abs(valve.GetOutputPort("spool").Eval(valve.GetMyContextFromRoot(context))[0]) > 0.05
