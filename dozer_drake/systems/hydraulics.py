@@ -88,10 +88,9 @@ class CylinderHydraulics(LeafSystem):
     def _outputs(self, context):
         """(x, x_dot, force, torque) of `plant_rates.cylinder_outputs`."""
         theta, theta_dot = self._joint_state.Eval(context).tolist()
-        state = context.get_continuous_state_vector()
-        return self._outputs_kernel(*self._arm_cyl, theta, theta_dot,
-                                    state.GetAtIndex(0) * PA_PER_MPA,
-                                    state.GetAtIndex(1) * PA_PER_MPA)
+        p_a, p_b = context.get_continuous_state_vector().CopyToVector().tolist()[:2]
+        return self._outputs_kernel(*self._arm_cyl, theta, theta_dot, p_a * PA_PER_MPA,
+                                    p_b * PA_PER_MPA)
 
     def _calc_joint_torque(self, context, output: BasicVector):
         output.SetAtIndex(0, self._outputs(context)[3])
@@ -107,18 +106,18 @@ class CylinderHydraulics(LeafSystem):
         output.SetAtIndex(0, self._outputs(context)[2])
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        # Python floats (tolist, GetAtIndex), not numpy scalars: this runs on every derivative
-        # evaluation, where unpacking numpy arrays and float() cost more than the kernel.
+        # Python floats (tolist), not numpy scalars, and one call per read or write: this runs
+        # on every derivative evaluation, where unpacking numpy arrays, float() and each call
+        # into Drake (about 1 us) cost more than the kernel.
         openings = self._opening.Eval(context).tolist()
         theta, theta_dot = self._joint_state.Eval(context).tolist()
-        state = context.get_continuous_state_vector()
-        p_a, p_b = state.GetAtIndex(0) * PA_PER_MPA, state.GetAtIndex(1) * PA_PER_MPA
-        p_s = (state.GetAtIndex(2) * PA_PER_MPA if self._supply is not None
+        state = context.get_continuous_state_vector().CopyToVector().tolist()
+        p_a, p_b = state[0] * PA_PER_MPA, state[1] * PA_PER_MPA
+        p_s = (state[2] * PA_PER_MPA if self._supply is not None
                else float(self._cyl.supply_pressure_pa))
         dp_a, dp_b, dp_s = self._rates_kernel(*self._kernel_params, *openings, theta, theta_dot,
                                               p_a, p_b, p_s, self._supply is not None)
-        vector = derivatives.get_mutable_vector()
-        vector.SetAtIndex(0, dp_a / PA_PER_MPA)
-        vector.SetAtIndex(1, dp_b / PA_PER_MPA)
+        rates = [dp_a / PA_PER_MPA, dp_b / PA_PER_MPA]
         if self._supply is not None:
-            vector.SetAtIndex(2, dp_s / PA_PER_MPA)
+            rates.append(dp_s / PA_PER_MPA)
+        derivatives.SetFromVector(rates)

@@ -61,13 +61,14 @@ class SpoolValve(LeafSystem):
         output.SetFromVector(self._openings_kernel(self._tables, x_v))
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        u = self._command.Eval(context)[0]
+        # Python floats and one call per read or write (item, CopyToVector, SetFromVector): this
+        # runs on every derivative evaluation, where each call into Drake costs about 1 us.
+        u = self._command.Eval(context).item(0)
         if not math.isfinite(u):
             raise RuntimeError(
                 f"SpoolValve: non-finite valve command {u} at t={context.get_time()}")
-        x_v, x_v_dot = self._spool(context)
+        x_v, scaled_rate = context.get_continuous_state_vector().CopyToVector().tolist()
+        x_v_dot = scaled_rate * self._rate_scale
         u = min(max(u, -1.0), 1.0)
-        vector = derivatives.get_mutable_vector()
-        vector.SetAtIndex(0, x_v_dot)
-        vector.SetAtIndex(1, physics.spool_acceleration(self._params, x_v, x_v_dot, u)
-                          / self._rate_scale)
+        derivatives.SetFromVector([x_v_dot, physics.spool_acceleration(
+            self._params, x_v, x_v_dot, u) / self._rate_scale])
