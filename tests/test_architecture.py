@@ -257,7 +257,8 @@ def test_the_graph_sees_the_package():
     assert "dozer_drake.model.physics" in GRAPH["dozer_drake.systems.hydraulics"]
     # A function-level import (the bench's statistics import the simulation inside run_once).
     assert "dozer_drake.simulation" in GRAPH["dozer_drake.apps.bench.statistics"]
-    # Subclasses found through a package class (BladeEdgeSensor derives from _PlantStateUser).
+    # Subclasses found through a package class (EdgeForceToGeneralized derives from
+    # _PlantStateUser).
     systems = leaf_system_modules()
     assert {"dozer_drake.systems.plant", "dozer_drake.systems.valve",
             "dozer_drake.systems.terrain"} <= systems

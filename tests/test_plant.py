@@ -78,11 +78,19 @@ def test_check_plant_matches_names_the_mismatched_field(plant, changes, field_na
 def test_blade_edge_world_position_by_hand_kinematics(plant):
     sensor = BladeEdgeSensor(plant)
     context = sensor.CreateDefaultContext()
+    plant_context = plant.CreateDefaultContext()
+    edge = plant.GetFrameByName("blade_edge")
     q_all, v_all = _random_states(6)
     for q, v in zip(q_all, v_all, strict=True):
-        sensor.GetInputPort("plant_state").FixValue(context, named_state(plant, q, v))
-        np.testing.assert_allclose(sensor.GetOutputPort("edge_position").Eval(context),
-                                   _edge_by_hand(*q), rtol=0, atol=1e-12)
+        plant.SetPositionsAndVelocities(plant_context, named_state(plant, q, v))
+        sensor.GetInputPort("body_poses").FixValue(
+            context, plant.get_body_poses_output_port().Eval(plant_context))
+        position = sensor.GetOutputPort("edge_position").Eval(context)
+        np.testing.assert_allclose(position, _edge_by_hand(*q), rtol=0, atol=1e-12)
+        # Bit for bit the frame's own pose in the world (what the sensor computed before it
+        # read the plant's body poses: the logged edge does not change).
+        in_world = edge.CalcPoseInWorld(plant_context).translation()
+        np.testing.assert_array_equal(position, in_world[[0, 2]])
 
 
 def test_each_context_keeps_its_own_plant_state(plant):

@@ -104,7 +104,7 @@ def test_sensors_sit_between_the_plant_and_every_reader():
         "controller/measured_state.u2": "controller/spool_predictor",
         "controller/spool_predictor.command": "controller/nmpc",
         # The metrics keep measuring the true edge.
-        "machine/edge_sensor.plant_state": "machine/plant",
+        "machine/edge_sensor.body_poses": "machine/plant",
     })
 
 

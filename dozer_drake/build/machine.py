@@ -193,8 +193,9 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     state = plant.get_state_output_port()
     for consumer in (joint_state, body_pose):
         builder.Connect(state, consumer.get_input_port())
-    for consumer in (body_driver, edge_sensor, edge_force):
+    for consumer in (body_driver, edge_force):
         builder.Connect(state, consumer.GetInputPort("plant_state"))
+    builder.Connect(plant.get_body_poses_output_port(), edge_sensor.GetInputPort("body_poses"))
     if isinstance(body_motion, TerrainBodyMotion):
         builder.Connect(edge_sensor.GetOutputPort("edge_position"),
                         body_motion.GetInputPort("edge_position"))

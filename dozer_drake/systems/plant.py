@@ -233,22 +233,33 @@ class _PlantStateUser(LeafSystem):
         return self._plant_context.Eval(context)
 
 
-class BladeEdgeSensor(_PlantStateUser):
+class BladeEdgeSensor(LeafSystem):
     """World position of the blade's cutting edge frame.
 
+    It reads the body poses the plant has computed for its own dynamics (no plant Context of
+    its own to set on every change of state: the soil and the terrain read the edge on every
+    derivative evaluation), and composes the edge frame's fixed pose in its body as the
+    frame's CalcPoseInWorld does (X_WB * X_BE).
+
     Input ports:
-      plant_state: the plant's [q, v].
+      body_poses: the plant's body poses in the world (its body_poses output).
     Output ports:
       edge_position: [x, z] of the blade_edge frame in the world (m).
     """
 
     def __init__(self, plant: MultibodyPlant):
-        super().__init__(plant)
-        self._edge = plant.GetFrameByName(EDGE_FRAME)
-        self.DeclareVectorOutputPort("edge_position", 2, self._calc)
+        super().__init__()
+        edge = plant.GetFrameByName(EDGE_FRAME)
+        self._body = int(edge.body().index())
+        self._edge_in_body = edge.GetFixedPoseInBodyFrame()
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate())
+        self.DeclareVectorOutputPort("edge_position", 2, self._calc,
+                                     prerequisites_of_calc={self._poses.ticket()})
 
     def _calc(self, context, output: BasicVector):
-        p = self._edge.CalcPoseInWorld(self.plant_context(context)).translation()
+        pose = self._poses.Eval(context)[self._body] @ self._edge_in_body
+        p = pose.translation()
         output.SetFromVector([p[0], p[2]])
 
 
