@@ -141,25 +141,31 @@ def test_the_supervisor_decides_once_per_sample_not_per_derivative_evaluation(mo
 
 
 # The machine's systems read on every derivative evaluation, with the prerequisites their
-# outputs declare (the valve's and the cylinders' on their state, the edge force on its input).
+# outputs declare (the valve's and the cylinders' on their state, the edge force on its input,
+# the terrain's on its cached rates).
 MACHINE_OUTPUTS = {"valve_driver": ("spool_command",),
                    "valve": ("spool", "opening"),
                    "hydraulics": ("joint_torque", "pressures", "piston", "cylinder_force",
                                   "supply_pressure"),
-                   "edge_sensor": ("edge_position",),
-                   "edge_load": ("edge_force", "cut_depth")}
+                   "edge_sensor": ("edge_position",)}
+SCENARIO_OUTPUTS = {"trench_soil": {"edge_load": ("edge_force", "cut_depth")},
+                    "trench_terrain": {"body_motion": ("pose", "velocity", "acceleration",
+                                                       "ground")}}
 
 
-def test_the_machine_outputs_equal_a_fresh_computation_at_every_evaluation():
-    """trench_soil's machine (the soil's load read on every evaluation) under a command that
-    changes at every sample: each output above, at every derivative evaluation and publish,
-    equals a fresh context's."""
+@pytest.mark.parametrize("name", sorted(SCENARIO_OUTPUTS))
+def test_the_machine_outputs_equal_a_fresh_computation_at_every_evaluation(name):
+    """The machine of trench_soil (the soil's load read on every evaluation) and of
+    trench_terrain (the body riding on the cut ground) under a command that changes at every
+    sample: each output above, at every derivative evaluation and publish, equals a fresh
+    context's."""
     from dozer_drake.build.lookup import find_system
     from dozer_drake.build.machine import (build_machine, connect_command_replay,
                                            set_machine_initial_state)
     from dozer_drake.loading import load_scenario
 
-    scenario = load_scenario("trench_soil")
+    outputs = MACHINE_OUTPUTS | SCENARIO_OUTPUTS[name]
+    scenario = load_scenario(name)
     builder = DiagramBuilder()
     machine = builder.AddNamedSystem("machine", build_machine(scenario))
     times = TS * np.arange(10)
@@ -170,13 +176,14 @@ def test_the_machine_outputs_equal_a_fresh_computation_at_every_evaluation():
 
     def check():
         root = holder["simulator"].get_context()
-        for name, ports in MACHINE_OUTPUTS.items():
-            system = find_system(machine, name)
+        for system_name, ports in outputs.items():
+            system = find_system(machine, system_name)
             live = system.GetMyContextFromRoot(root)
             for port in ports:
                 cached = system.GetOutputPort(port).Eval(live).copy()
-                np.testing.assert_array_equal(cached, fresh_output(system, live, port),
-                                              err_msg=f"{name}.{port} at {live.get_time()}")
+                np.testing.assert_array_equal(
+                    cached, fresh_output(system, live, port),
+                    err_msg=f"{system_name}.{port} at {live.get_time()}")
         checked.append(root.get_time())
 
     reader = builder.AddNamedSystem("reader", Reader(1, TS / 4, check))
@@ -187,6 +194,11 @@ def test_the_machine_outputs_equal_a_fresh_computation_at_every_evaluation():
     context = simulator.get_mutable_context()
     set_machine_initial_state(machine, machine.GetMyMutableContextFromRoot(context), scenario)
     hold.SetVectorState(hold.GetMyMutableContextFromRoot(context), commands[:1])
+    if name == "trench_terrain":  # the body bounces on its tracks (the ground is level here)
+        body = find_system(machine, "body_motion")
+        body_context = body.GetMyMutableContextFromRoot(context)
+        body_context.SetContinuousState(body_context.get_continuous_state_vector()
+                                        .CopyToVector() + [0.0, 0.05, 0.0, 0.02])
     simulator.Initialize()
     simulator.AdvanceTo(times[-1])
     assert len(checked) > 200

@@ -7,7 +7,8 @@ undercarriage model they use is dozer_drake.model.ground.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dozer_drake.model.ground import GroundGrid, cut_ground, predict_body_poses, suspension_rates
 from dozer_drake.parameters import UndercarriageParams
@@ -44,11 +45,17 @@ class TerrainBodyMotion(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(cut_period_s, 0.0, self._cut)
         state = {self.xc_ticket(), self.time_ticket()}
         ground = {self.discrete_state_ticket(self._ground_index)}
+        # The rates once per evaluation: the acceleration output (the body driver's, read on
+        # every derivative evaluation) and the derivatives both need them.
+        self._rates_entry = self.DeclareCacheEntry(
+            "suspension rates", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(4)),
+                                              calc=self._calc_rates),
+            prerequisites_of_calc=state | ground)
         self.DeclareVectorOutputPort("pose", 3, self._calc_pose, prerequisites_of_calc=state)
         self.DeclareVectorOutputPort("velocity", 3, self._calc_velocity,
                                      prerequisites_of_calc=state)
         self.DeclareVectorOutputPort("acceleration", 3, self._calc_acceleration,
-                                     prerequisites_of_calc=state | ground)
+                                     prerequisites_of_calc={self._rates_entry.ticket()})
         self.DeclareVectorOutputPort("ground", grid.n, self._calc_ground,
                                      prerequisites_of_calc=ground)
 
@@ -75,10 +82,13 @@ class TerrainBodyMotion(LeafSystem):
         discrete_state.get_mutable_vector(self._ground_index).SetFromVector(heights)
         discrete_state.get_mutable_vector(self._edge_index).SetFromVector(edge)
 
+    def _calc_rates(self, context, value: AbstractValue):
+        value.set_value(suspension_rates(
+            self.grid, self.heights(context), self.track_length_m, self.frequency_rad_s,
+            self.damping, self._x(context), context.get_continuous_state_vector().CopyToVector()))
+
     def _rates(self, context) -> np.ndarray:
-        return suspension_rates(self.grid, self.heights(context), self.track_length_m,
-                                 self.frequency_rad_s, self.damping, self._x(context),
-                                 context.get_continuous_state_vector().CopyToVector())
+        return self._rates_entry.Eval(context)
 
     def _calc_pose(self, context, output: BasicVector):
         z, _, pitch, _ = context.get_continuous_state_vector().CopyToVector()
