@@ -22,7 +22,7 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import SimulatorConfig
 
 from dozer_drake.fault_settings import Fault, FaultHandling, SolverFailure, check_faults
-from dozer_drake.nmpc_settings import Nmpc
+from dozer_drake.nmpc_settings import Acados, Casadi, Nmpc
 from dozer_drake.parameters import (
     MachineParams,
     SensorParams,
@@ -175,8 +175,55 @@ class Reference:
 
 
 @dataclass
+class FlowGainEstimator:
+    """The valve's flow gain estimated against the NMPC's model and given to it
+    (dozer_drake.systems.flow_gain_observer, dozer_drake.model.flow_gain): offset-free tracking
+    under a flow mismatch, which the load observer (a torque) cannot see."""
+
+    enabled: bool = False
+    """Estimate k (the plant's valve flow over the model's) and scale the prediction model's
+    (and the delay compensator's) rated flow by it. False: the model's valve as given (the
+    paper)."""
+    time_constant_s: float = 3.0
+    """Forgetting time constant of the least squares (s), in [0.1, 1000]: long against the
+    hydraulic transients (the compressibility's lag between flow and motion, tens of ms) and
+    a lift's duration, so that one lift's data outweighs a reversal's; short enough to follow
+    the oil's warming (minutes)."""
+    prior_flow_m3_s: float = 1.0e-4
+    """The prior k = 1 counts as one chamber's valve flow of this size (m^3/s) held for one
+    time constant, > 0: 6 L/min, a tenth of a slow lift's, so the estimate keeps to 1 at rest
+    and moves to the data's ratio within a lift."""
+    limit_margin_pa: float = 0.5e6
+    """A chamber enters the estimate only while its pressure is farther than this (Pa, >= 0)
+    from the return (make-up) and relief pressures: near them a limit valve passes oil that
+    the valve's flow does not (chamber A at the make-up valve while gravity lowers the blade
+    took the estimate 12 % off on a model equal to the plant), and the pressure sensors'
+    offset (0.1 MPa) decides which side of the corner the model sees. 0.5 MPa: the make-up
+    valve's full flow is at 0.5 MPa below the return pressure."""
+    gain_range: list[float] = field(default_factory=lambda: [0.5, 2.0])
+    """[low, high] the estimate is clipped to, 0 < low <= 1 <= high: a valve off by more than
+    a factor 2 is a fault, not a tolerance."""
+
+    def __post_init__(self):
+        _require(isinstance(self.enabled, bool), "FlowGainEstimator.enabled", "true or false",
+                 self.enabled)
+        _require(0.1 <= self.time_constant_s <= 1000, "FlowGainEstimator.time_constant_s",
+                 "[0.1, 1000] s", self.time_constant_s)
+        _require(self.prior_flow_m3_s > 0 and math.isfinite(self.prior_flow_m3_s),
+                 "FlowGainEstimator.prior_flow_m3_s", "a flow > 0 (m^3/s)",
+                 self.prior_flow_m3_s)
+        _require(self.limit_margin_pa >= 0 and math.isfinite(self.limit_margin_pa),
+                 "FlowGainEstimator.limit_margin_pa", "a pressure >= 0 (Pa)",
+                 self.limit_margin_pa)
+        _require(len(self.gain_range) == 2 and 0 < self.gain_range[0] <= 1 <= self.gain_range[1]
+                 and math.isfinite(self.gain_range[1]), "FlowGainEstimator.gain_range",
+                 "[low, high] with 0 < low <= 1 <= high", self.gain_range)
+
+
+@dataclass
 class Estimator:
-    """The load observer for offset-free NMPC (dozer_drake.systems.load_observer)."""
+    """The load observer for offset-free NMPC (dozer_drake.systems.load_observer), and the
+    valve's flow gain (`FlowGainEstimator`)."""
 
     enabled: bool = False
     """Estimate the external joint torque and feed it to the NMPC's model (False: the paper,
@@ -184,6 +231,9 @@ class Estimator:
     bandwidth_rad_s: float = 8.0
     """Observer bandwidth K (rad/s), in (0, 100]: the estimate follows a load step with time
     constant 1/K."""
+    flow_gain: FlowGainEstimator = field(default_factory=FlowGainEstimator)
+    """The valve's flow gain against the model (independent of `enabled`: a flow error, not a
+    torque)."""
 
     def __post_init__(self):
         _require(0 < self.bandwidth_rad_s <= 100, "Estimator.bandwidth_rad_s", "(0, 100] rad/s",
@@ -315,6 +365,12 @@ class Scenario:
             _require(self.nmpc.previewer.kind != "terrain" or self.body_motion.terrain.enabled,
                      "PreviewerSettings.kind", "'paper' unless body_motion.terrain.enabled is "
                      "true", self.nmpc.previewer.kind)
+            # The peers build their symbolic model once, from the model's constants.
+            _require(not (self.estimator.flow_gain.enabled
+                          and isinstance(self.nmpc.solver, (Casadi, Acados))),
+                     "FlowGainEstimator.enabled", "false with the CasADi or acados peers "
+                     "(their model is built once; snopt, ipopt or rti take the estimate)",
+                     self.estimator.flow_gain.enabled)
 
     def starts_on_reference(self) -> bool:
         """Whether joint 1 starts where the edge is on its reference (NMPC only)."""

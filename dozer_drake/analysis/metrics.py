@@ -24,6 +24,8 @@ SETTLE_S = 1.0
 """world_error_max_after_1s_m ignores the samples before this time (s)."""
 
 METRIC_NOTES = {
+    "flow_gain_estimate_end": "with estimator.flow_gain.enabled: the FlowGainObserver's "
+                              "estimate of the plant's valve flow over the model's at the end",
     "fault": "the controller's fault state (FaultSupervisor, logged as 'fault'): kinds flagged "
              "(code(input)), first flagged, time in the safe state (centre commanded), whether "
              "the last sample is fault-free, how long after the fault cleared the world error "
@@ -261,6 +263,8 @@ def compute_metrics(result: SimulationResult) -> dict:
         metrics |= fault_metrics(t, logs["fault"], e_world, command,
                                  logs["driver_command"][:, 0] if "driver_command" in logs
                                  else None, list(MONITORED))
+    if "flow_gain_estimate" in logs:
+        metrics["flow_gain_estimate_end"] = float(logs["flow_gain_estimate"][-1, 0])
     return metrics
 
 

@@ -34,6 +34,7 @@ from dozer_drake.parameters import SensorParams
 from dozer_drake.scenario import Scenario, TestLaw
 from dozer_drake.systems.command_stamp import CommandStamp
 from dozer_drake.systems.delay_compensator import DelayCompensator
+from dozer_drake.systems.flow_gain_observer import FlowGainObserver
 from dozer_drake.systems.input_monitor import FaultSupervisor, InputMonitor
 from dozer_drake.systems.load_observer import LoadObserver
 from dozer_drake.systems.measurement_filter import ComplementaryFilter
@@ -156,7 +157,9 @@ def build_controller(scenario: Scenario) -> Diagram:
       NMPC: solve_record (the latest `SolveRecord` as a vector); reference_now, preview,
         horizon_end_pose (the previewer's, see ReferencePreviewer); measured_state: the
         state [theta1, theta1_dot, p_a, p_b, x_v, x_v_dot] before any delay compensation;
-        with estimator.enabled, tau_ext_estimate: the observer's external joint torque (N m).
+        with estimator.enabled, tau_ext_estimate: the observer's external joint torque (N m);
+        with estimator.flow_gain.enabled, flow_gain_estimate: the valve's flow over the
+        model's (`FlowGainObserver`).
       Test law: joint_reference: [theta1_ref (rad), theta1_ref_dot (rad/s)].
       With sensing.estimator "ekf": estimator_state (`model.ekf.STATE`) and
         estimator_covariance (row-major), the EKF's ("state_estimator",
@@ -310,6 +313,18 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
             builder.Connect(observer.GetOutputPort("tau_unmodelled"),
                             consumer.GetInputPort("tau_ext"))
         builder.ExportOutput(observer.GetOutputPort("tau_ext"), "tau_ext_estimate")
+    flow = scenario.estimator.flow_gain
+    if flow.enabled:
+        # It reads the state the NMPC reads before any delay compensation: every signal of one
+        # age (the predicted spool aged like the sensed ones).
+        gain = builder.AddNamedSystem("flow_gain_observer", FlowGainObserver(
+            model, scenario.sensors.sample_period_s, flow.time_constant_s,
+            flow.prior_flow_m3_s, tuple(flow.gain_range), flow.limit_margin_pa,
+            settings.model.limit_valve_smoothing_pa))
+        builder.Connect(state.get_output_port(), gain.GetInputPort("measured_state"))
+        for consumer in consumers:
+            builder.Connect(gain.GetOutputPort("flow_gain"), consumer.GetInputPort("flow_gain"))
+        builder.ExportOutput(gain.GetOutputPort("flow_gain"), "flow_gain_estimate")
     builder.ExportOutput(command, "valve_command")
     _add_command_stamp(builder, scenario, previewer.GetOutputPort("reference_now"))
     builder.ExportOutput(nmpc.GetOutputPort("solve_record"), "solve_record")

@@ -53,6 +53,8 @@ def logged_outputs(scenario: Scenario) -> dict[str, tuple[str, str]]:
         logged |= {"cut_depth": (MACHINE, "true_cut_depth")}
     if scenario.controller == "nmpc" and scenario.estimator.enabled:
         logged |= {"tau_ext_estimate": (CONTROLLER, "tau_ext_estimate")}
+    if scenario.controller == "nmpc" and scenario.estimator.flow_gain.enabled:
+        logged |= {"flow_gain_estimate": (CONTROLLER, "flow_gain_estimate")}
     if scenario.sensors.enabled:
         logged |= SENSOR_LOGGED_OUTPUTS
     if scenario.controller == "nmpc" and scenario.sensors.enabled:

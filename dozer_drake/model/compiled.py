@@ -23,6 +23,7 @@ compiled from other sources is never loaded, and none needs deleting.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import os
@@ -35,7 +36,7 @@ import numba
 import numpy as np
 
 from dozer_drake import parameters, units
-from dozer_drake.model import physics, plant_rates, prediction, tracking_cost
+from dozer_drake.model import flow_gain, physics, plant_rates, prediction, tracking_cost
 from dozer_drake.parameters import MachineParams
 
 _COMPILED_MODULES = (physics, prediction, plant_rates)
@@ -362,6 +363,13 @@ class CompiledRollout:
         _rollout_values(*values_arguments)
         self._values_kernel = _rollout_values.overloads[tuple(
             numba.typeof(argument) for argument in values_arguments)].entry_point
+
+    def with_flow_gain(self, gain: float) -> "CompiledRollout":
+        """This rollout with its valve's flow times `gain` (`model.flow_gain.with_flow_gain`):
+        the same kernels and buffers, other constants of the same types."""
+        scaled = copy.copy(self)
+        scaled._constants = flow_gain.with_flow_gain(self._constants, gain)
+        return scaled
 
     def _arguments(self, x0, inputs, horizon, step, substeps, tau_ext, pitch, first):
         inputs = np.ascontiguousarray(inputs, dtype=float).ravel()

@@ -58,12 +58,14 @@ code runs on numpy arrays (a batch of rollouts, here) and, compiled by numba, on
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import namedtuple
 from dataclasses import dataclass
 
 import numpy as np
 
+from dozer_drake.model.flow_gain import with_flow_gain
 from dozer_drake.parameters import MachineParams
 from dozer_drake.units import PA_PER_MPA
 
@@ -416,6 +418,18 @@ class PredictionModel:
     @property
     def _step(self) -> float:
         return self.sample_time_s / self.substeps
+
+    def with_flow_gain(self, gain: float) -> "PredictionModel":
+        """This model with its valve's flow times `gain` (`model.flow_gain`, the estimated flow
+        mismatch), sharing its compiled kernels (their argument types are unchanged); itself
+        for gain 1."""
+        if gain == 1.0:
+            return self
+        scaled = copy.copy(self)
+        scaled.constants = with_flow_gain(self.constants, gain)
+        if self._compiled is not None:
+            scaled._compiled = self._compiled.with_flow_gain(gain)
+        return scaled
 
     # tau_ext: the external joint torque of eq. (1), held over the horizon (0 in the paper);
     # pitch: the body pitch in the gravity term (0 in the paper's level-body eq. 1). Both are

@@ -7,6 +7,7 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from dozer_drake.model.flow_gain import with_flow_gain
 from dozer_drake.model.prediction import PredictionModel, model_state, etd_rk4_sample
 from dozer_drake.units import PA_PER_MPA
 
@@ -41,6 +42,7 @@ class DelayCompensator(LeafSystem):
       measured_state: [theta1, theta1_dot, p_a (Pa), p_b (Pa), x_v, x_v_dot] taken age_s ago.
       command: the NMPC's held command (its `command` output).
       tau_ext, body_pitch: as the NMPC's (optional, 0 when unconnected).
+      flow_gain: as the NMPC's (optional, 1 when unconnected: the model's valve as given).
     Output ports:
       state: the predicted state at t + dead_time_s, in the units of measured_state.
     Discrete state: the commands sent at t_{k-2}, t_{k-3}, ... (as many as the window needs).
@@ -57,13 +59,14 @@ class DelayCompensator(LeafSystem):
         self._command = self.DeclareVectorInputPort("command", 1)
         self._tau_ext = self.DeclareVectorInputPort("tau_ext", 1)
         self._pitch = self.DeclareVectorInputPort("body_pitch", 1)
+        self._flow_gain = self.DeclareVectorInputPort("flow_gain", 1)
         self._history = self.DeclareDiscreteState(self._history_length)
         self.DeclareVectorOutputPort("state", 6, self._calc_state)
         self.DeclarePeriodicDiscreteUpdateEvent(self._ts, 0.0, self._update)
 
     @staticmethod
-    def _optional(port, context) -> float:
-        return float(port.Eval(context)[0]) if port.HasValue(context) else 0.0
+    def _optional(port, context, default: float = 0.0) -> float:
+        return float(port.Eval(context)[0]) if port.HasValue(context) else default
 
     def _update(self, context, discrete_state):
         history = context.get_discrete_state(self._history).CopyToVector()
@@ -77,11 +80,13 @@ class DelayCompensator(LeafSystem):
         x = tuple(model_state(*self._measured.Eval(context)))
         tau_ext, pitch = self._optional(self._tau_ext, context), \
             self._optional(self._pitch, context)
+        constants = with_flow_gain(self._model.constants,
+                                   self._optional(self._flow_gain, context, 1.0))
         for duration, j in valve_input_segments(context.get_time(), self._age, self._dead_time,
                                                 self._ts):
             steps = math.ceil(duration / self._max_step - 1e-9)
             u = float(np.clip(commands[min(j - 1, commands.size - 1)], -1.0, 1.0))
-            x = etd_rk4_sample(self._model.constants, x, u, tau_ext, pitch, duration / steps, steps)
+            x = etd_rk4_sample(constants, x, u, tau_ext, pitch, duration / steps, steps)
         x = np.array(x, dtype=float)
         x[2:4] *= PA_PER_MPA
         return x

@@ -60,6 +60,9 @@ class NmpcController(LeafSystem):
         optional (unconnected: 0, the paper's configuration).
       body_pitch: body pitch for the model's gravity term (rad); optional (unconnected: 0, the
         paper's level-body eq. 1).
+      flow_gain: the valve's estimated flow over the model's (`FlowGainObserver`), held over the
+        horizon: the model's rated flow is scaled by it; optional (unconnected: 1, the model
+        as given).
     Output ports:
       command: the valve command u in [-1, 1], held between samples.
       solve_record: the latest solve's `SolveRecord` as a vector (`SolveRecord.to_vector`);
@@ -105,6 +108,7 @@ class NmpcController(LeafSystem):
                                                          self.ocp.prediction_horizon)
         self._tau_ext_in = self.DeclareVectorInputPort("tau_ext", 1)
         self._pitch_in = self.DeclareVectorInputPort("body_pitch", 1)
+        self._flow_gain_in = self.DeclareVectorInputPort("flow_gain", 1)
         self._command_index = self.DeclareDiscreteState(1)
         self._plan_index = self.DeclareDiscreteState(self.ocp.control_horizon)
         self._record_index = self.DeclareDiscreteState(no_solve_yet())
@@ -133,49 +137,53 @@ class NmpcController(LeafSystem):
 
     def problem_at(self, x0, reference, tau_ext: float = 0.0, pitch: float = 0.0,
                    deadline: float = math.inf, prepared=None,
-                   state_sensitivity: bool = False):
+                   state_sensitivity: bool = False, flow_gain: float = 1.0):
         """The OCP for a model state x0 (pressures in MPa, see prediction.model_state) and a
-        reference, as this controller evaluates it (deadline: a time.perf_counter instant)."""
-        return ShootingProblem(self.model, self.ocp, OcpData(np.asarray(x0, dtype=float),
+        reference, as this controller evaluates it (deadline: a time.perf_counter instant;
+        flow_gain: the valve's flow over the model's)."""
+        return ShootingProblem(self.model.with_flow_gain(flow_gain), self.ocp, OcpData(np.asarray(x0, dtype=float),
                                                              np.asarray(reference, dtype=float),
                                                              float(tau_ext), float(pitch)),
                                self._tracking_cost, deadline, prepared, state_sensitivity,
                                getattr(self.backend, "deadline_reserve_s", DEADLINE_RESERVE_S))
 
     def initial_state(self, state, reference, tau_ext, pitch, delay_s: float = 0.0,
-                      held_command: float = 0.0):
+                      held_command: float = 0.0, flow_gain: float = 1.0):
         """The model state a solve starts from and its reference: the measured state (pressures
         in Pa), or with delay_s > 0 the state predicted delay_s later with held_command acting
         until then, against the reference shifted as far."""
         x0 = model_state(*state)
         if delay_s > 0.0 and all_finite(x0):
-            x0 = self.model.advance(x0, held_command, delay_s, tau_ext, pitch)
+            x0 = self.model.with_flow_gain(flow_gain).advance(x0, held_command, delay_s,
+                                                              tau_ext, pitch)
             reference = delayed_reference(reference, delay_s / self._timing.sample_time_s)
         return x0, reference
 
     def solve(self, t: float, state, reference, tau_ext, previous_plan, pitch=0.0,
               delay_s: float = 0.0, held_command: float = 0.0,
-              prepared=None):
+              prepared=None, flow_gain: float = 1.0):
         """One NMPC step from a measured state (pressures in Pa): returns (plan, record).
         delay_s: the expected delay before the plan's first input acts, over which the model
         predicts with held_command (0: from the measured state, as command_timing "start").
         prepared: the real-time iteration's linearisation of this solve (`prepare`), or the
-        vector that holds it (decoded here, inside the solve's time)."""
+        vector that holds it (decoded here, inside the solve's time). flow_gain: the valve's
+        flow over the model's (1: the model as given)."""
         plan, record, _ = self._solve(t, state, reference, tau_ext, previous_plan, pitch,
-                                      delay_s, held_command, prepared)
+                                      delay_s, held_command, prepared, flow_gain)
         return plan, record
 
     def _solve(self, t, state, reference, tau_ext, previous_plan, pitch, delay_s,
-               held_command, prepared):
+               held_command, prepared, flow_gain=1.0):
         """`solve`, and the problem it solved (its data: the model state and reference the
         preparation of the next solve predicts from)."""
         start = time.perf_counter()
         if isinstance(prepared, np.ndarray):
             prepared = self.backend.prepared_from_vector(prepared)
         x0, reference = self.initial_state(state, reference, tau_ext, pitch, delay_s,
-                                           held_command)
+                                           held_command, flow_gain)
         problem = self.problem_at(x0, reference, tau_ext, pitch,
-                                  start + self._timing.deadline_s, prepared)
+                                  start + self._timing.deadline_s, prepared,
+                                  flow_gain=flow_gain)
         if any(begin <= t < end for begin, end in self._forced_failures):
             result = forced_failure(previous_plan)
         else:
@@ -191,7 +199,7 @@ class NmpcController(LeafSystem):
         return result.plan, record, problem
 
     def prepare(self, x0, reference, tau_ext, pitch, plan, deadline: float = math.inf,
-                previous_reference=None) -> tuple[object | None, int]:
+                previous_reference=None, flow_gain: float = 1.0) -> tuple[object | None, int]:
         """The real-time iteration's preparation phase for the solve one sample after the one
         that started from model state x0 with this reference (the previous solve's:
         previous_reference) and returned `plan`: the linearisation at the predicted state
@@ -201,14 +209,16 @@ class NmpcController(LeafSystem):
         if not all_finite(x0, reference):
             return None, 0
         ts = self._timing.sample_time_s
-        predicted = self.model.advance(x0, float(plan[0]), ts, tau_ext, pitch)
+        predicted = self.model.with_flow_gain(flow_gain).advance(x0, float(plan[0]), ts,
+                                                                 tau_ext, pitch)
         problem = self.problem_at(predicted, predicted_reference(reference, previous_reference),
-                                  tau_ext, pitch, deadline, state_sensitivity=True)
+                                  tau_ext, pitch, deadline, state_sensitivity=True,
+                                  flow_gain=flow_gain)
         return self.backend.prepare(problem, shifted_plan(plan)), problem.rollouts
 
     @staticmethod
-    def _optional(port, context) -> float:
-        return float(port.Eval(context)[0]) if port.HasValue(context) else 0.0
+    def _optional(port, context, default: float = 0.0) -> float:
+        return float(port.Eval(context)[0]) if port.HasValue(context) else default
 
     def _update(self, context, discrete_state):
         # Python's cyclic garbage collector is kept out of the solve and its preparation: a
@@ -238,12 +248,13 @@ class NmpcController(LeafSystem):
         state, reference = self._state_in.Eval(context), self._reference_in.Eval(context)
         tau_ext, pitch = (self._optional(self._tau_ext_in, context),
                           self._optional(self._pitch_in, context))
+        flow_gain = self._optional(self._flow_gain_in, context, 1.0)
         prepared = (context.get_discrete_state(self._prepared_index).CopyToVector()
                     if self._prepares else None)
         plan, record, problem = self._solve(
             t, state, reference, tau_ext,
             context.get_discrete_state(self._plan_index).CopyToVector(), pitch, delay_s,
-            command, prepared)
+            command, prepared, flow_gain)
         if timing == "start":
             command = plan[0]
         else:
@@ -265,7 +276,8 @@ class NmpcController(LeafSystem):
             next_prepared, record.preparation_rollouts = self.prepare(
                 problem.data.x0, problem.data.reference, tau_ext, pitch, plan,
                 begin + window if math.isfinite(window) else math.inf,
-                context.get_discrete_state(self._last_reference_index).CopyToVector())
+                context.get_discrete_state(self._last_reference_index).CopyToVector(),
+                flow_gain)
             discrete_state.get_mutable_vector(self._last_reference_index).SetFromVector(
                 problem.data.reference)
             discrete_state.get_mutable_vector(self._prepared_index).SetFromVector(
