@@ -309,10 +309,20 @@ class PreviewerSettings:
     ik_iterations: int = 0
     """Refinements of the edge's world x in the space-domain preview, in [0, 10] (0: the
     paper's blade pose held from the start of the horizon)."""
+    rate_filter_time_constant_s: float = 0.0
+    """Smooth the body rates the previewer extrapolates the body pose by (eq. 17) through a
+    critically damped tracking filter of this time constant (s; systems.body_rate_filter),
+    0 or in [0.02, 2]: it removes a gyro's white noise, which the horizon turns into preview
+    jitter (0.86 mrad/s per sample: 0.35 mrad of preview angle at the horizon's end), without
+    lagging a rate that changes steadily. 0: the rates as read (the paper)."""
 
     def __post_init__(self):
         _one_of(self, "kind", ("paper", "terrain"))
         _integer_in(self, "ik_iterations", 0, 10)
+        tau = self.rate_filter_time_constant_s
+        _require(isinstance(tau, (int, float)) and (tau == 0 or 0.02 <= tau <= 2),
+                 "PreviewerSettings.rate_filter_time_constant_s", "0 (none) or [0.02, 2] s",
+                 tau)
 
 
 @dataclass

@@ -32,6 +32,7 @@ from dozer_drake.build.scenario_physics import (
 from dozer_drake.model import physics
 from dozer_drake.parameters import SensorParams
 from dozer_drake.scenario import Scenario, TestLaw
+from dozer_drake.systems.body_rate_filter import BodyRateFilter
 from dozer_drake.systems.command_stamp import CommandStamp
 from dozer_drake.systems.delay_compensator import DelayCompensator
 from dozer_drake.systems.flow_gain_observer import FlowGainObserver
@@ -45,7 +46,8 @@ from dozer_drake.systems.terrain import TerrainPreviewer
 from dozer_drake.systems.test_law import JointPdValveLaw
 from dozer_drake.systems.valve import SpoolValve
 
-INITIALIZED = ("spool_echo", "joint_fusion", "body_fusion", ESTIMATOR, "load_observer")
+INITIALIZED = ("spool_echo", "joint_fusion", "body_fusion", ESTIMATOR, "body_rate_filter",
+               "load_observer")
 """The controller's systems that start from what they read (`set_controller_initial_state`),
 in the order they are initialised: each reads the one before."""
 
@@ -281,7 +283,13 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
     command = supervisor.GetOutputPort("command")
     state = builder.AddNamedSystem("measured_state", Multiplexer([2, 2, 2]))
     inputs.connect("body_pose", previewer.GetInputPort("body_pose"))
-    inputs.connect("body_velocity", previewer.GetInputPort("body_velocity"))
+    if preview.rate_filter_time_constant_s > 0:
+        rates = builder.AddNamedSystem("body_rate_filter", BodyRateFilter(
+            scenario.sensors.sample_period_s, preview.rate_filter_time_constant_s))
+        inputs.connect("body_velocity", rates.get_input_port())
+        builder.Connect(rates.get_output_port(), previewer.GetInputPort("body_velocity"))
+    else:
+        inputs.connect("body_velocity", previewer.GetInputPort("body_velocity"))
     inputs.connect("joint", previewer.GetInputPort("joint_state"), state.get_input_port(0))
     inputs.connect("pressures", state.get_input_port(1))
     _spool(builder, scenario, model, command, inputs, state.get_input_port(2))
