@@ -316,9 +316,21 @@ class PreviewerSettings:
     jitter (0.86 mrad/s per sample: 0.35 mrad of preview angle at the horizon's end), without
     lagging a rate that changes steadily. 0: the rates as read (the paper)."""
 
+    extrapolation: str = "constant_rate"
+    """"paper" kind only: "constant_rate" (eq. 17, the paper) or "constant_acceleration": the
+    body poses over the horizon at the rate filter's accelerations as well (needs
+    rate_filter_time_constant_s > 0, whose second state they are). Constant rates leave the
+    pitch 8 mrad off at the horizon's end while the body pitches into the trench."""
+
     def __post_init__(self):
         _one_of(self, "kind", ("paper", "terrain"))
         _integer_in(self, "ik_iterations", 0, 10)
+        _one_of(self, "extrapolation", ("constant_rate", "constant_acceleration"))
+        _require(self.extrapolation == "constant_rate" or (
+            self.kind == "paper" and self.rate_filter_time_constant_s > 0),
+            "PreviewerSettings.extrapolation", "'constant_rate' unless kind is 'paper' and "
+            "rate_filter_time_constant_s > 0 (the accelerations are the rate filter's)",
+            self.extrapolation)
         tau = self.rate_filter_time_constant_s
         _require(isinstance(tau, (int, float)) and (tau == 0 or 0.02 <= tau <= 2),
                  "PreviewerSettings.rate_filter_time_constant_s", "0 (none) or [0.02, 2] s",

@@ -24,7 +24,7 @@ def _run(filt, readings):
     for reading in readings:
         port.FixValue(context, reading)
         context.SetDiscreteState(filt.EvalUniquePeriodicDiscreteUpdate(context).value())
-        out.append(filt.get_output_port().Eval(context).copy())
+        out.append(filt.GetOutputPort("body_velocity").Eval(context).copy())
     return np.array(out)
 
 
@@ -74,3 +74,38 @@ def test_the_previewer_reads_the_filter_only_when_asked():
     scenario = load_scenario("trench", overrides={
         "nmpc.previewer.rate_filter_time_constant_s": "0.1"})
     assert build_controller(scenario).HasSubsystemNamed("body_rate_filter")
+
+
+def test_constant_acceleration_extrapolation_is_the_parabola():
+    from dozer_drake.model.motion import extrapolate_body_pose
+
+    pose, velocity, acceleration = np.array([1.0, -0.1, 0.02]), np.array([1.0, 0.0, -0.03]), \
+        np.array([0.0, 0.5, -0.04])
+    dt = np.array([0.0, 0.2, 0.44])
+    got = extrapolate_body_pose(pose, velocity, dt, acceleration)
+    for k, d in enumerate(dt):
+        assert got[k] == pytest.approx(pose + velocity * d + 0.5 * acceleration * d * d,
+                                       abs=1e-15)
+    assert extrapolate_body_pose(pose, velocity, dt) == pytest.approx(
+        pose + dt[:, None] * velocity)
+
+
+def test_constant_acceleration_needs_the_rate_filter():
+    with pytest.raises(ValueError, match="PreviewerSettings.extrapolation"):
+        load_scenario("trench", overrides={"nmpc.previewer.extrapolation": "constant_acceleration"})
+    scenario = load_scenario("trench", overrides={
+        "nmpc.previewer.rate_filter_time_constant_s": "0.1",
+        "nmpc.previewer.extrapolation": "constant_acceleration"})
+    from dozer_drake.build.controller import build_controller
+
+    controller = build_controller(scenario)
+    previewer = controller.GetSubsystemByName("previewer")
+    context = previewer.CreateDefaultContext()
+    previewer.GetInputPort("body_pose").FixValue(context, [0.0, 0.0, 0.0])
+    previewer.GetInputPort("body_velocity").FixValue(context, [1.0, 0.0, -0.02])
+    previewer.GetInputPort("joint_state").FixValue(context, [0.0, 0.0])
+    rate_only = previewer.GetOutputPort("horizon_end_pose").Eval(context).copy()
+    previewer.GetInputPort("body_acceleration").FixValue(context, [0.0, 0.0, -0.05])
+    accelerated = previewer.GetOutputPort("horizon_end_pose").Eval(context)
+    horizon = scenario.nmpc.problem.prediction_horizon * scenario.nmpc.timing.sample_time_s
+    assert accelerated[2] - rate_only[2] == pytest.approx(-0.05 * horizon**2 / 2, rel=1e-12)

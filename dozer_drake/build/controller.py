@@ -287,7 +287,11 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
         rates = builder.AddNamedSystem("body_rate_filter", BodyRateFilter(
             scenario.sensors.sample_period_s, preview.rate_filter_time_constant_s))
         inputs.connect("body_velocity", rates.get_input_port())
-        builder.Connect(rates.get_output_port(), previewer.GetInputPort("body_velocity"))
+        builder.Connect(rates.GetOutputPort("body_velocity"),
+                        previewer.GetInputPort("body_velocity"))
+        if preview.extrapolation == "constant_acceleration":
+            builder.Connect(rates.GetOutputPort("body_acceleration"),
+                            previewer.GetInputPort("body_acceleration"))
     else:
         inputs.connect("body_velocity", previewer.GetInputPort("body_velocity"))
     inputs.connect("joint", previewer.GetInputPort("joint_state"), state.get_input_port(0))

@@ -69,6 +69,11 @@ class PrescribedBodyPath:
         return value
 
 
-def extrapolate_body_pose(pose, velocity, dt):
-    """Eq. (17): the body pose dt seconds ahead with constant x, z and pitch rates."""
-    return np.asarray(pose)[None, :] + np.asarray(dt)[:, None] * np.asarray(velocity)[None, :]
+def extrapolate_body_pose(pose, velocity, dt, acceleration=None):
+    """Eq. (17): the body pose dt seconds ahead with constant x, z and pitch rates; with an
+    `acceleration`, at constant accelerations instead (pose + v dt + a dt^2 / 2)."""
+    dt = np.asarray(dt)[:, None]
+    rate = np.asarray(velocity)[None, :]
+    if acceleration is not None:
+        rate = rate + 0.5 * dt * np.asarray(acceleration)[None, :]
+    return np.asarray(pose)[None, :] + dt * rate

@@ -33,8 +33,11 @@ class BodyRateFilter(LeafSystem):
 
     Input port:
       body_velocity: [x_dot (m/s), z_dot (m/s), pitch_dot (rad/s)] as read (or estimated).
-    Output port:
+    Output ports:
       body_velocity: the smoothed rates, same units.
+      body_acceleration: their rates of change [x_ddot (m/s^2), z_ddot (m/s^2), pitch_ddot
+        (rad/s^2)] (the filter's second state), for a previewer that extrapolates at constant
+        acceleration.
     Discrete state: [rates (3), their rates of change (3)]; `initialize` starts the rates at
     the reading and the accelerations at zero.
     """
@@ -50,6 +53,8 @@ class BodyRateFilter(LeafSystem):
         self._state = self.DeclareDiscreteState(6)
         self.DeclareVectorOutputPort("body_velocity", 3, self._calc_velocity,
                                      {self.discrete_state_ticket(self._state)})
+        self.DeclareVectorOutputPort("body_acceleration", 3, self._calc_acceleration,
+                                     {self.discrete_state_ticket(self._state)})
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
 
     def initialize(self, context) -> None:
@@ -59,6 +64,9 @@ class BodyRateFilter(LeafSystem):
 
     def _calc_velocity(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._state).value()[:3])
+
+    def _calc_acceleration(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).value()[3:])
 
     def _update(self, context, discrete_state):
         state = context.get_discrete_state(self._state).value()

@@ -31,6 +31,9 @@ class ReferencePreviewer(LeafSystem):
       body_pose: measured body [x (m), z (m), pitch (rad)].
       body_velocity: measured body [x_dot (m/s), z_dot (m/s), pitch_dot (rad/s)].
       joint_state: [theta1 (rad), theta1_dot (rad/s)].
+      body_acceleration: [x_ddot (m/s^2), z_ddot (m/s^2), pitch_ddot (rad/s^2)]; optional:
+        connected, the poses are extrapolated at constant accelerations (`nmpc.previewer.
+        extrapolation` "constant_acceleration"), else at the paper's constant rates.
     Output ports:
       preview: theta1_ref at t0 + k Ts, k = 1..Np (rad).
       reference_now: [theta1_ref at t0 for the measured body pose, predicted to t0 over the
@@ -56,13 +59,17 @@ class ReferencePreviewer(LeafSystem):
         self._body_pose = self.DeclareVectorInputPort("body_pose", 3)
         self._body_velocity = self.DeclareVectorInputPort("body_velocity", 3)
         self._joint_state = self.DeclareVectorInputPort("joint_state", 2)
+        self._body_acceleration = self.DeclareVectorInputPort("body_acceleration", 3)
         self.DeclareVectorOutputPort("preview", horizon, self._calc_preview)
         self.DeclareVectorOutputPort("reference_now", 2, self._calc_now)
         self.DeclareVectorOutputPort("horizon_end_pose", 3, self._calc_horizon_end)
 
     def predicted_poses(self, context, pose, velocity, offsets) -> np.ndarray:
-        """Body poses at t0 + offsets: eq. (17), constant rates (the paper's previewer)."""
-        return extrapolate_body_pose(pose, velocity, offsets)
+        """Body poses at t0 + offsets: eq. (17), constant rates (the paper's previewer), or
+        constant accelerations with body_acceleration connected."""
+        acceleration = (self._body_acceleration.Eval(context)
+                        if self._body_acceleration.HasValue(context) else None)
+        return extrapolate_body_pose(pose, velocity, offsets, acceleration)
 
     def joint_references(self, t0, pose, velocity, theta1, offsets, poses=None) -> np.ndarray:
         """theta1_ref at t0 + offsets for the measured body state and joint angle (the body
