@@ -65,6 +65,10 @@ overrides:
   delays.valve_dead_time_s: 0.02
   delays.compensate: true
   estimator.enabled: true
+  # The valve's flow gain estimated against the model (offset-free on the flow: the only
+  # mismatch factor that moves the control's own share; samples 0-7, laser, stationary p95
+  # 2.76 -> 2.36 mm, trench 4.70 -> 4.81 mm: docs/estimation.md).
+  estimator.flow_gain.enabled: true
   nmpc.model.use_body_pitch: true
   nmpc.timing.deadline_ms: .inf
   sensing.laser.start_height_m: 0.1
