@@ -205,3 +205,36 @@ def test_the_machine_outputs_equal_a_fresh_computation_at_every_evaluation(name)
     # The command moved the spool and the load acted: the checks saw the machine working.
     valve = find_system(machine, "valve")
     assert abs(valve.GetOutputPort("spool").Eval(valve.GetMyContextFromRoot(context))[0]) > 0.05
+
+
+def test_the_terrain_computes_its_rates_once_per_derivative_evaluation(monkeypatch):
+    """The body driver reads the terrain's acceleration and the integrator its derivatives,
+    both the same suspension rates: one computation per evaluation serves both."""
+    from dozer_drake.build.machine import (build_machine, connect_command_replay,
+                                           set_machine_initial_state)
+    from dozer_drake.loading import load_scenario
+    from dozer_drake.systems import terrain
+
+    calls = []
+    rates = terrain.suspension_rates
+
+    def counted(*args):
+        calls.append(None)
+        return rates(*args)
+
+    monkeypatch.setattr(terrain, "suspension_rates", counted)
+    scenario = load_scenario("trench_terrain")
+    builder = DiagramBuilder()
+    machine = builder.AddNamedSystem("machine", build_machine(scenario))
+    times = TS * np.arange(6)
+    hold = connect_command_replay(builder, machine, times, 0.5 * np.sin(np.arange(6.0)))
+    simulator = Simulator(builder.Build())
+    context = simulator.get_mutable_context()
+    set_machine_initial_state(machine, machine.GetMyMutableContextFromRoot(context), scenario)
+    hold.SetVectorState(hold.GetMyMutableContextFromRoot(context), [0.0])
+    simulator.AdvanceTo(times[-1])
+    evaluations = simulator.get_integrator().get_num_derivative_evaluations()
+    assert evaluations > 100
+    # At most one per evaluation, plus the few outside the integrator (initialisation, the
+    # discrete updates' reads of the acceleration at the sample times).
+    assert len(calls) <= evaluations + len(times) + 5
