@@ -7,9 +7,11 @@ Speed: the trench scenario with SNOPT and with the RTI, each run in a fresh proc
 one core, this tree and the baseline tree interleaved (new, old, new, old, ...), so that both
 see the same machine load. Per configuration the medians of: the simulation's wall time
 (`AdvanceTo`), its realtime factor, the solves' own time (the sum of solves.csv's wall_ms: the
-floor of a run), the plant's time (the machine subdiagram alone, simulated over the same
-10 s with the run's logged valve command replayed: same integrator, same events), the rest
-(wall - solves - plant: the controller's other systems, loggers and the framework), the
+floor of a run), the RTI's preparation phases (the sum of preparation_ms: the solver's work
+after each command is out, in the same update), the plant's time (the machine subdiagram
+alone, simulated over the same 10 s with the run's logged valve command replayed: same
+integrator, same events), the rest (wall - solves - preparation - plant: the controller's
+other systems, loggers and the framework), the
 plant's share of the run, and the new/old ratios; and the CPU times of the run's AdvanceTo and
 of the plant alone (process time: on a shared machine less disturbed by other jobs than wall
 time, which a waiting process also accrues); the plant replay's derivative evaluations, the
@@ -91,7 +93,12 @@ def _closed_loop(name: str, solver: str | None, out: Path, no_deadline: bool = F
     error = np.abs(result.world_error_m)
     solves_s = (float(np.sum(result.solve_log.array("wall_ms"))) / 1e3
                 if result.solve_log is not None else 0.0)
+    try:  # the RTI's preparation phases (a tree without the field: none)
+        preparation_s = float(np.sum(result.solve_log.array("preparation_ms"))) / 1e3
+    except (AttributeError, ValueError):
+        preparation_s = 0.0
     return {"wall_s": result.wall_time_s, "cpu_s": cpu[0], "solves_s": solves_s,
+            "preparation_s": preparation_s,
             "steps": result.integrator_steps, "duration_s": scenario.duration_s,
             "max_world_error_m": float(error.max()),
             "rms_world_error_m": float(np.sqrt(np.mean(error**2)))}
@@ -263,7 +270,10 @@ def _speed_once(tree: Path, name: str, solver: str, core: int, folder: Path) -> 
                  str(core))
     run["plant_s"], run["plant_cpu_s"] = plant["wall_s"], plant["cpu_s"]
     run["evaluations"] = plant.get("evaluations", float("nan"))
-    run["rest_s"] = run["wall_s"] - run["solves_s"] - run["plant_s"]
+    # The rest: neither the solver (its solves and, for the RTI, the preparation phases that
+    # follow them in the same updates) nor the plant.
+    run.setdefault("preparation_s", 0.0)
+    run["rest_s"] = run["wall_s"] - run["solves_s"] - run["preparation_s"] - run["plant_s"]
     run["realtime_factor"] = run["duration_s"] / run["wall_s"]
     run["plant_share"] = run["plant_s"] / run["wall_s"]
     run["plant_cpu_share"] = run["plant_cpu_s"] / run["cpu_s"]
@@ -272,7 +282,8 @@ def _speed_once(tree: Path, name: str, solver: str, core: int, folder: Path) -> 
 
 
 COLUMNS = (("wall_s", "wall s", "{:.2f}"), ("realtime_factor", "RTF", "{:.1f}"),
-           ("solves_s", "solves s", "{:.3f}"), ("plant_s", "plant s", "{:.2f}"),
+           ("solves_s", "solves s", "{:.3f}"), ("preparation_s", "prep s", "{:.3f}"),
+           ("plant_s", "plant s", "{:.2f}"),
            ("rest_s", "rest s", "{:.2f}"), ("plant_share", "plant share", "{:.2f}"),
            ("cpu_s", "cpu s", "{:.2f}"), ("plant_cpu_s", "plant cpu s", "{:.2f}"),
            ("plant_cpu_share", "cpu share", "{:.2f}"),
