@@ -2,6 +2,7 @@
 
     python -m dozer_drake.apps.speed [--baseline /work/wt/baseline] [--repeats 3]
     python -m dozer_drake.apps.speed --accuracy [--scenarios trench stationary ...]
+    python -m dozer_drake.apps.speed --calls [--scenarios trench] [--solver rti]
 
 Speed: the trench scenario with SNOPT and with the RTI, each run in a fresh process pinned to
 one core, this tree and the baseline tree interleaved (new, old, new, old, ...), so that both
@@ -225,6 +226,41 @@ def _cpp_floor_us(scenario) -> float:
     return _per_evaluation_us(diagram, context)
 
 
+def calls(name: str, solver: str | None, most: int = 30) -> None:
+    """How often each calc of the project's systems runs in a closed-loop run of this tree
+    (deadline off), next to the run's derivative evaluations: what runs on every evaluation
+    (about one call per evaluation or more), at the samples or at the log samples. Counted by
+    cProfile, whose per-call times are inflated by the profiler (read the counts)."""
+    import cProfile
+    import pstats
+
+    from pydrake.systems.analysis import Simulator
+
+    from dozer_drake.simulation import simulate
+
+    evaluations, advance = [0], Simulator.AdvanceTo
+
+    def counted(self, t):
+        try:
+            return advance(self, t)
+        finally:
+            evaluations[0] = self.get_integrator().get_num_derivative_evaluations()
+
+    Simulator.AdvanceTo = counted
+    scenario = _load(name, solver, None, no_deadline=True)
+    profile = cProfile.Profile()
+    profile.runcall(simulate, scenario)
+    systems = f"{os.sep}dozer_drake{os.sep}systems{os.sep}"
+    rows = [(primitive, cumulative, f"{Path(file).name}:{line}({function})")
+            for (file, line, function), (primitive, _, _, cumulative, _)
+            in pstats.Stats(profile).stats.items() if systems in file]
+    print(f"{name} ({solver or 'its own solver'}): {evaluations[0]} derivative evaluations")
+    print(f"{'calls':>9}{'per eval':>10}{'us (prof.)':>12}  function")
+    for primitive, cumulative, label in sorted(rows, reverse=True)[:most]:
+        print(f"{primitive:>9}{primitive / max(evaluations[0], 1):>10.2f}"
+              f"{cumulative / primitive * 1e6:>12.1f}  {label}")
+
+
 def worker(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="speed --worker")
     parser.add_argument("job", choices=("closed_loop", "replay", "evaluation"))
@@ -396,6 +432,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--core", type=int, default=0, help="the core every run is pinned to")
     parser.add_argument("--accuracy", action="store_true",
                         help="the plant-accuracy table instead of the speed table")
+    parser.add_argument("--calls", action="store_true",
+                        help="this tree's calc calls per closed-loop run (cProfile) instead")
+    parser.add_argument("--solver", help="--calls: the solver (default: the scenario's)")
     parser.add_argument("--scenarios", nargs="*")
     parser.add_argument("--reference", type=json.loads,
                         default={"integration_scheme": "runge_kutta5", "accuracy": 1e-9},
@@ -403,6 +442,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
+    if args.calls:
+        sys.path.insert(0, str(THIS_TREE))
+        for name in args.scenarios or ["trench"]:
+            calls(name, args.solver)
+        return
     if args.accuracy:
         sys.path.insert(0, str(THIS_TREE))
         from dozer_drake.loading import shipped_names
