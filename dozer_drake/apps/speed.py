@@ -2,14 +2,17 @@
 
     python -m dozer_drake.apps.speed [--baseline /work/wt/baseline] [--repeats 3]
     python -m dozer_drake.apps.speed --accuracy [--scenarios trench stationary ...]
+    python -m dozer_drake.apps.speed --calls [--scenarios trench] [--solver rti]
 
 Speed: the trench scenario with SNOPT and with the RTI, each run in a fresh process pinned to
 one core, this tree and the baseline tree interleaved (new, old, new, old, ...), so that both
 see the same machine load. Per configuration the medians of: the simulation's wall time
 (`AdvanceTo`), its realtime factor, the solves' own time (the sum of solves.csv's wall_ms: the
-floor of a run), the plant's time (the machine subdiagram alone, simulated over the same
-10 s with the run's logged valve command replayed: same integrator, same events), the rest
-(wall - solves - plant: the controller's other systems, loggers and the framework), the
+floor of a run), the RTI's preparation phases (the sum of preparation_ms: the solver's work
+after each command is out, in the same update), the plant's time (the machine subdiagram
+alone, simulated over the same 10 s with the run's logged valve command replayed: same
+integrator, same events), the rest (wall - solves - preparation - plant: the controller's
+other systems, loggers and the framework), the
 plant's share of the run, and the new/old ratios; and the CPU times of the run's AdvanceTo and
 of the plant alone (process time: on a shared machine less disturbed by other jobs than wall
 time, which a waiting process also accrues); the plant replay's derivative evaluations, the
@@ -91,7 +94,12 @@ def _closed_loop(name: str, solver: str | None, out: Path, no_deadline: bool = F
     error = np.abs(result.world_error_m)
     solves_s = (float(np.sum(result.solve_log.array("wall_ms"))) / 1e3
                 if result.solve_log is not None else 0.0)
+    try:  # the RTI's preparation phases (a tree without the field: none)
+        preparation_s = float(np.sum(result.solve_log.array("preparation_ms"))) / 1e3
+    except (AttributeError, ValueError):
+        preparation_s = 0.0
     return {"wall_s": result.wall_time_s, "cpu_s": cpu[0], "solves_s": solves_s,
+            "preparation_s": preparation_s,
             "steps": result.integrator_steps, "duration_s": scenario.duration_s,
             "max_world_error_m": float(error.max()),
             "rms_world_error_m": float(np.sqrt(np.mean(error**2)))}
@@ -218,6 +226,41 @@ def _cpp_floor_us(scenario) -> float:
     return _per_evaluation_us(diagram, context)
 
 
+def calls(name: str, solver: str | None, most: int = 30) -> None:
+    """How often each calc of the project's systems runs in a closed-loop run of this tree
+    (deadline off), next to the run's derivative evaluations: what runs on every evaluation
+    (about one call per evaluation or more), at the samples or at the log samples. Counted by
+    cProfile, whose per-call times are inflated by the profiler (read the counts)."""
+    import cProfile
+    import pstats
+
+    from pydrake.systems.analysis import Simulator
+
+    from dozer_drake.simulation import simulate
+
+    evaluations, advance = [0], Simulator.AdvanceTo
+
+    def counted(self, t):
+        try:
+            return advance(self, t)
+        finally:
+            evaluations[0] = self.get_integrator().get_num_derivative_evaluations()
+
+    Simulator.AdvanceTo = counted
+    scenario = _load(name, solver, None, no_deadline=True)
+    profile = cProfile.Profile()
+    profile.runcall(simulate, scenario)
+    systems = f"{os.sep}dozer_drake{os.sep}systems{os.sep}"
+    rows = [(primitive, cumulative, f"{Path(file).name}:{line}({function})")
+            for (file, line, function), (primitive, _, _, cumulative, _)
+            in pstats.Stats(profile).stats.items() if systems in file]
+    print(f"{name} ({solver or 'its own solver'}): {evaluations[0]} derivative evaluations")
+    print(f"{'calls':>9}{'per eval':>10}{'us (prof.)':>12}  function")
+    for primitive, cumulative, label in sorted(rows, reverse=True)[:most]:
+        print(f"{primitive:>9}{primitive / max(evaluations[0], 1):>10.2f}"
+              f"{cumulative / primitive * 1e6:>12.1f}  {label}")
+
+
 def worker(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="speed --worker")
     parser.add_argument("job", choices=("closed_loop", "replay", "evaluation"))
@@ -263,7 +306,10 @@ def _speed_once(tree: Path, name: str, solver: str, core: int, folder: Path) -> 
                  str(core))
     run["plant_s"], run["plant_cpu_s"] = plant["wall_s"], plant["cpu_s"]
     run["evaluations"] = plant.get("evaluations", float("nan"))
-    run["rest_s"] = run["wall_s"] - run["solves_s"] - run["plant_s"]
+    # The rest: neither the solver (its solves and, for the RTI, the preparation phases that
+    # follow them in the same updates) nor the plant.
+    run.setdefault("preparation_s", 0.0)
+    run["rest_s"] = run["wall_s"] - run["solves_s"] - run["preparation_s"] - run["plant_s"]
     run["realtime_factor"] = run["duration_s"] / run["wall_s"]
     run["plant_share"] = run["plant_s"] / run["wall_s"]
     run["plant_cpu_share"] = run["plant_cpu_s"] / run["cpu_s"]
@@ -272,7 +318,8 @@ def _speed_once(tree: Path, name: str, solver: str, core: int, folder: Path) -> 
 
 
 COLUMNS = (("wall_s", "wall s", "{:.2f}"), ("realtime_factor", "RTF", "{:.1f}"),
-           ("solves_s", "solves s", "{:.3f}"), ("plant_s", "plant s", "{:.2f}"),
+           ("solves_s", "solves s", "{:.3f}"), ("preparation_s", "prep s", "{:.3f}"),
+           ("plant_s", "plant s", "{:.2f}"),
            ("rest_s", "rest s", "{:.2f}"), ("plant_share", "plant share", "{:.2f}"),
            ("cpu_s", "cpu s", "{:.2f}"), ("plant_cpu_s", "plant cpu s", "{:.2f}"),
            ("plant_cpu_share", "cpu share", "{:.2f}"),
@@ -385,6 +432,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--core", type=int, default=0, help="the core every run is pinned to")
     parser.add_argument("--accuracy", action="store_true",
                         help="the plant-accuracy table instead of the speed table")
+    parser.add_argument("--calls", action="store_true",
+                        help="this tree's calc calls per closed-loop run (cProfile) instead")
+    parser.add_argument("--solver", help="--calls: the solver (default: the scenario's)")
     parser.add_argument("--scenarios", nargs="*")
     parser.add_argument("--reference", type=json.loads,
                         default={"integration_scheme": "runge_kutta5", "accuracy": 1e-9},
@@ -392,6 +442,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
+    if args.calls:
+        sys.path.insert(0, str(THIS_TREE))
+        for name in args.scenarios or ["trench"]:
+            calls(name, args.solver)
+        return
     if args.accuracy:
         sys.path.insert(0, str(THIS_TREE))
         from dozer_drake.loading import shipped_names
