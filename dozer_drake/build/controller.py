@@ -40,6 +40,7 @@ from dozer_drake.systems.measurement_filter import ComplementaryFilter
 from dozer_drake.systems.nmpc import NmpcController
 from dozer_drake.systems.previewer import ReferencePreviewer
 from dozer_drake.systems.sensors import STREAMS, SampledSensor
+from dozer_drake.systems.state_coaster import ModelCoaster, RateCoaster
 from dozer_drake.systems.terrain import TerrainPreviewer
 from dozer_drake.systems.test_law import JointPdValveLaw
 from dozer_drake.systems.valve import SpoolValve
@@ -58,14 +59,15 @@ class _Inputs:
     """The controller's signals by name: each a controller input port (`INPUTS`) until an inner
     system replaces it (the fused joint). `export` exports the inputs once every reader is
     known, each to all its readers: a `MONITORED` one through its InputMonitor
-    ("monitor_<name>"), whose stamp input is exported as "<name>_stamp" and whose status
-    goes to the FaultSupervisor."""
+    ("monitor_<name>"), whose stamp input is exported as "<name>_stamp", whose status
+    goes to the FaultSupervisor and whose "coasted" input reads what `coast` named for it."""
 
     def __init__(self, builder: DiagramBuilder, scenario: Scenario, supervisor: FaultSupervisor):
         self._builder = builder
         self._scenario, self._supervisor = scenario, supervisor
         self._inner: dict[str, OutputPort] = {}
         self._readers: dict[str, list[InputPort]] = {}
+        self._coasted: dict[str, OutputPort] = {}
 
     def connect(self, name: str, *sinks: InputPort) -> None:
         for sink in sinks:
@@ -76,6 +78,10 @@ class _Inputs:
 
     def replace(self, name: str, port: OutputPort) -> None:
         self._inner[name] = port
+
+    def coast(self, name: str, port: OutputPort) -> None:
+        """What the input `name` coasts on while its monitor finds it invalid."""
+        self._coasted[name] = port
 
     def export(self) -> None:
         for name in INPUTS:
@@ -103,6 +109,8 @@ class _Inputs:
             rate_pair=(0, 1) if name == "joint" else None))
         self._builder.Connect(monitor.GetOutputPort("status"),
                               self._supervisor.GetInputPort(f"{name}_status"))
+        if name in self._coasted:
+            self._builder.Connect(self._coasted[name], monitor.GetInputPort("coasted"))
         return monitor
 
 
@@ -282,7 +290,8 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
     inputs.connect("joint", previewer.GetInputPort("joint_state"), state.get_input_port(0))
     inputs.connect("pressures", state.get_input_port(1))
     _spool(builder, scenario, model, command, inputs, state.get_input_port(2))
-    consumers = [nmpc]
+    consumers = [nmpc, _add_coasting(builder, scenario, inputs, nmpc, state.get_output_port(),
+                                     command)]
     if delays.compensate:
         compensator = builder.AddNamedSystem("delay_compensator", DelayCompensator(
             nmpc.model, ts, scenario.measurement_age_s(), delays.valve_dead_time_s))
@@ -316,6 +325,29 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
     for name in ("reference_now", "preview", "horizon_end_pose"):
         builder.ExportOutput(previewer.GetOutputPort(name), name)
     builder.ExportOutput(state.get_output_port(), "measured_state")
+
+
+def _add_coasting(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
+                  nmpc: NmpcController, state: OutputPort, command: OutputPort) -> ModelCoaster:
+    """What a faulted input coasts on (issue 21: a stale or missing sensor coasted by the
+    estimator for fault_handling.coast_s): the joint, the pressures and a sensed spool on
+    the NMPC's own model from the state it read at the last sample under the command sent
+    ("state_coaster", split by "coasted_state"); the body pose on the body's velocity
+    ("body_pose_coaster"). Returns the model coaster (it reads tau_ext and body_pitch as
+    the NMPC does)."""
+    ts = scenario.nmpc.timing.sample_time_s
+    coaster = builder.AddNamedSystem("state_coaster", ModelCoaster(nmpc.model, ts))
+    builder.Connect(state, coaster.GetInputPort("state"))
+    builder.Connect(command, coaster.GetInputPort("command"))
+    split = builder.AddNamedSystem("coasted_state", Demultiplexer([2, 2, 2]))
+    builder.Connect(coaster.GetOutputPort("state"), split.get_input_port())
+    for i, name in enumerate(("joint", "pressures", "spool")):
+        inputs.coast(name, split.get_output_port(i))
+    pose = builder.AddNamedSystem("body_pose_coaster", RateCoaster(3, ts))
+    inputs.connect("body_pose", pose.GetInputPort("value"))
+    inputs.connect("body_velocity", pose.GetInputPort("rate"))
+    inputs.coast("body_pose", pose.GetOutputPort("value"))
+    return coaster
 
 
 def _add_command_stamp(builder: DiagramBuilder, scenario: Scenario,

@@ -75,9 +75,11 @@ class InputMonitor(LeafSystem):
     Input ports:
       value: the signal (size values).
       stamp: [sequence, time (s)] of its message.
+      coasted: what the input coasts on while invalid (optional: a `systems.state_coaster`
+        model's prediction; unconnected, or not finite, the last valid value).
     Output ports:
-      value: the input if valid now, else the last valid value (with rate_pair, its value
-        extrapolated on its rate from the last valid check).
+      value: the input if valid now, else `coasted` or the last valid value (with rate_pair,
+        its value extrapolated on its rate from the last valid check).
       status: [code, since (s): the check that found the current invalid state (NaN: valid)].
     Discrete state: [last valid value (size)], [code, since, sequence at the last check,
       time the value began repeating (NaN: it changed), time of the last valid check (NaN:
@@ -101,6 +103,7 @@ class InputMonitor(LeafSystem):
         self._freeze_s = settings.freeze_s if check_freeze else math.inf
         self._value = self.DeclareVectorInputPort("value", size)
         self._stamp = self.DeclareVectorInputPort("stamp", 2)
+        self._coasted = self.DeclareVectorInputPort("coasted", size)
         self._valid = self.DeclareDiscreteState(size)
         self._status = self.DeclareDiscreteState(np.array([OK, math.nan, 0.0, math.nan, math.nan]))
         self.DeclarePeriodicDiscreteUpdateEvent(check_period_s, 0.0, self._check)
@@ -166,6 +169,11 @@ class InputMonitor(LeafSystem):
         if code != FROZEN and self._code(context) == OK and not self._jumped(context, value):
             output.SetFromVector(value)
             return
+        if self._coasted.HasValue(context):
+            coasted = self._coasted.Eval(context)
+            if np.all(np.isfinite(coasted)):
+                output.SetFromVector(coasted)
+                return
         coasted = context.get_discrete_state(self._valid).get_value().copy()
         valid_at = context.get_discrete_state(self._status).GetAtIndex(4)
         if self._pair is not None and not math.isnan(valid_at):
