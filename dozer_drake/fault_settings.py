@@ -219,9 +219,28 @@ class FaultHandling:
     """A sensor message older than this many sensor sample periods (sensors.sample_period_s)
     when the controller checks it is stale, in [1, 100]. 2.5: two lost messages in a row
     pass, a third does not."""
-    coast_s: float = 0.2
-    """How long a faulty input is coasted (the controller reads its last valid value) before
-    the controller commands centre and reports its safe state, in [0, 5] s."""
+    coast_s: float = 0.75
+    """How long a faulty input is coasted before the controller commands centre and reports
+    its safe state, in [0, 5] s. Coasted: the joint, the pressures and a sensed spool on the
+    NMPC's own model from the state read at the last sample (`systems.state_coaster`), the
+    body pose on the body's velocity, any other input held.
+
+    0.75 s from a measurement of how far the coasted joint drifts from the truth on the
+    trench (the body driving and pitching into it; the model knows nothing of the body's
+    accelerations), `diagrams/coasting_drift.py`: with sensors on (their noise reaches the
+    model through the pressures it restarts from at every sample), the joint's sensor silent
+    over 5 s from 2 s or from 5 s (coast_s = 5), the coasted angle was off the true one by at
+    most 0.90 mrad within the bound (19 samples, 0.76 s: the safe state is decided at the
+    samples; 1.10 mrad within 0.8 s, 1.45 within 1 s, 2.6-2.8 within 2 s), 3.0 mm of edge at
+    the arm's 3.3 m lever, which with the trench's 1.5 mm of tracking error without faults
+    stays within the 5 mm the edge may go below the design. With exact sensors it drifts
+    less: the model stepped from every logged sample of a run without faults under the
+    logged commands (pressures reset to the truth at each sample, as the coaster does)
+    drifted by at most 2.6 mm of edge in 19 samples, and 5 s of a silent joint, of NaN
+    pressures or of both left the edge within 1.8, 1.6 and 2.3 mm of the design. The faults
+    study's windows (0.5 s) are coasted through without a safe state; before (0.2 s, the
+    input held) the safe state held the blade on the body while the body carried it 56-76 mm
+    below the design."""
     freeze_s: float = 0.2
     """A joint or pressure reading that repeats bit for bit (fresh stamps) this long is frozen,
     in (0, 5] s; checked with sensors.enabled only (their noise never repeats; the exact

@@ -263,8 +263,10 @@ def _check_safe_bounds(scenario, result, metrics):
 
 
 def test_a_sensor_dropout_coasts_then_centres_then_tracks_again():
+    # A coasting bound shorter than the dropout (the default outlasts it).
     scenario, result, metrics = _run(
-        "[!SensorDropout {sensor: joint, start_s: 0.5, end_s: 0.9}]")
+        "[!SensorDropout {sensor: joint, start_s: 0.5, end_s: 0.9}]",
+        **{"fault_handling.coast_s": 0.2})
     t, fault = result.logs["time"], result.logs["fault"]
     handling = scenario.fault_handling
     # The last message is of t = 0.49; the first check (every Ts) that finds it older than

@@ -76,6 +76,10 @@ class _Inputs:
             else:
                 self._readers.setdefault(name, []).append(sink)
 
+    def connect_read(self, name: str, sink: InputPort) -> None:
+        """The input as read (its monitor's output), even where an inner system replaced it."""
+        self._readers.setdefault(name, []).append(sink)
+
     def replace(self, name: str, port: OutputPort) -> None:
         self._inner[name] = port
 
@@ -344,8 +348,9 @@ def _add_coasting(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
     for i, name in enumerate(("joint", "pressures", "spool")):
         inputs.coast(name, split.get_output_port(i))
     pose = builder.AddNamedSystem("body_pose_coaster", RateCoaster(3, ts))
-    inputs.connect("body_pose", pose.GetInputPort("value"))
-    inputs.connect("body_velocity", pose.GetInputPort("rate"))
+    # As read, not as fused: the fused velocity reads the pose (an algebraic loop).
+    inputs.connect_read("body_pose", pose.GetInputPort("value"))
+    inputs.connect_read("body_velocity", pose.GetInputPort("rate"))
     inputs.coast("body_pose", pose.GetOutputPort("value"))
     return coaster
 

@@ -29,8 +29,9 @@ ACCELERATION_BOUND = 1.0
 """How the jump check's tolerance grows with the time since the last valid value (its unit
 per s^2; rad/s^2 for the joint), so that a value that comes back after a long fault is taken
 again. Not the arm's own bound (it accelerates at up to ~10 rad/s^2): the trapezoid of the rate
-is near exact between two checks, and a spike must stay caught for longer than
-fault_handling.coast_s (0.05 rad for 0.28 s)."""
+is near exact between two checks. A 0.05 rad spike stays caught for 0.28 s: shorter than
+fault_handling.coast_s, so an offset that lasts longer is taken again without a safe state
+(checking against the model-coasted value instead would hold it; not done)."""
 
 
 def jump_tolerance(base: float, elapsed_s: float) -> float:
@@ -200,9 +201,10 @@ class FaultSupervisor(LeafSystem):
     """The controller's fault state and its safe state.
 
     Safe (the command replaced by centre, 0) while an input has been invalid (coasted) for
-    settings.coast_s or longer, or while more than settings.max_fallback_samples solves in a
-    row have failed; otherwise the command passes unchanged. Decisions are taken at the
-    controller's samples (sample_time_s), where the command changes anyway.
+    settings.coast_s or longer, while every input is stale (PEER_LOST), or while more than
+    settings.max_fallback_samples solves in a row have failed; otherwise the command passes
+    unchanged. Decisions are taken at the controller's samples (sample_time_s), where the
+    command changes anyway.
 
     Input ports:
       <name>_status: each monitored input's InputMonitor status [code, since (s)]; one per
@@ -268,7 +270,8 @@ class FaultSupervisor(LeafSystem):
                 code, index = int(input_code), i
         read = [statuses[i] for i in self._connected]
         if read and all(status[0] == STALE for status in read):
-            code = PEER_LOST
+            # The machine is gone: nothing left to coast on, centre at once.
+            code, safe = PEER_LOST, True
         return np.array([code, index, float(safe), fallbacks])
 
     def _calc_fault(self, context, output: BasicVector):
