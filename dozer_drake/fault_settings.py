@@ -241,10 +241,16 @@ class FaultHandling:
     study's windows (0.5 s) are coasted through without a safe state; before (0.2 s, the
     input held) the safe state held the blade on the body while the body carried it 56-76 mm
     below the design."""
-    freeze_s: float = 0.2
-    """A joint or pressure reading that repeats bit for bit (fresh stamps) this long is frozen,
-    in (0, 5] s; checked with sensors.enabled only (their noise never repeats; the exact
-    signals of a simulation may hold still)."""
+    freeze_s: float = 0.08
+    """A joint or pressure reading that repeats bit for bit (fresh stamps) this long after the
+    controller's check that first read it is frozen, in (0, 5] s; checked with
+    sensors.enabled only (their noise never repeats; the exact signals of a simulation may
+    hold still). 0.08 s: two checks (Ts apart) that read it again. A false alarm at rest
+    needs both pressures (12 bit, 10.3 kPa steps under 50 kPa of noise: each repeats with
+    about 6 % probability at a check) to repeat at two checks in a row, about 1e-5 per
+    check, and costs two coasted samples. Each sample that reads a frozen joint before it is
+    caught is a sample the NMPC plans from a blade that has moved on: at 0.2 s (counted
+    from the first repeat) the stationary scenario's edge went 17.9 mm below the design."""
     jump_rad: float = 0.01
     """The joint angle may differ from what its rate predicts from the last valid reading by
     this much (rad; plus what `systems.input_monitor.ACCELERATION_BOUND` allows over the time

@@ -20,7 +20,7 @@ from dozer_drake.fault_settings import FaultHandling
 from dozer_drake.loading import load_scenario
 from dozer_drake.model.prediction import ModelSmoothing, PredictionModel, model_state
 from dozer_drake.parameters import MachineParams
-from dozer_drake.systems.input_monitor import NAN, InputMonitor
+from dozer_drake.systems.input_monitor import FROZEN, NAN, OK, InputMonitor
 from dozer_drake.systems.state_coaster import ModelCoaster, RateCoaster
 from dozer_drake.units import PA_PER_MPA
 
@@ -163,6 +163,43 @@ def test_an_invalid_input_reads_the_coasted_value_or_without_one_its_last_valid_
     # valid angle on its last valid rate, 0.2 + 0.5 TS.
     for coasted in (None, [math.nan, math.nan]):
         np.testing.assert_allclose(_invalid_monitor(coasted), [0.2 + 0.5 * TS, 0.5])
+
+
+def _freeze_checks(reading_at_2ts):
+    """A noisy joint's monitor (freeze checked) reading [0.2, 0.0] (at rest: no jump) at
+    t = 0 and again, fresh stamps, at TS; at 2 TS `reading_at_2ts`. Returns (value read at
+    TS, value read at 2 TS before that check, status after it), the coasted input fixed to
+    [0.3, 0.6]."""
+    settings = FaultHandling(freeze_s=2 * TS)
+    monitor = InputMonitor(2, 0.01, TS, [-1.0, -10.0], [1.0, 10.0], settings, True,
+                           rate_pair=(0, 1))
+    context = monitor.CreateDefaultContext()
+    monitor.GetInputPort("coasted").FixValue(context, [0.3, 0.6])
+    value_port, stamp_port = monitor.GetInputPort("value"), monitor.GetInputPort("stamp")
+    value_port.FixValue(context, [0.2, 0.0])
+    stamp_port.FixValue(context, [1.0, 0.0])
+    monitor.initialize(context)
+    read = []
+    for k, reading in ((0, [0.2, 0.0]), (1, [0.2, 0.0]), (2, reading_at_2ts)):
+        context.SetTime(k * TS)
+        value_port.FixValue(context, reading)
+        stamp_port.FixValue(context, [1.0 + 4 * k, k * TS])
+        read.append(monitor.GetOutputPort("value").Eval(context).copy())
+        context.SetDiscreteState(monitor.EvalUniquePeriodicDiscreteUpdate(context))
+    return read[1], read[2], monitor.GetOutputPort("status").Eval(context)
+
+
+def test_a_frozen_reading_is_caught_freeze_s_after_the_check_that_first_read_it():
+    # Read at 0, again at TS (not yet frozen: passed on), again at 2 TS: freeze_s after the
+    # first read, so that sample already reads the coasted value.
+    at_ts, at_2ts, status = _freeze_checks([0.2, 0.0])
+    np.testing.assert_array_equal(at_ts, [0.2, 0.0])
+    np.testing.assert_array_equal(at_2ts, [0.3, 0.6])
+    assert status[0] == FROZEN
+    # A reading that changed at 2 TS is valid.
+    _, at_2ts, status = _freeze_checks([0.2 + 1e-6, 0.0])
+    np.testing.assert_array_equal(at_2ts, [0.2 + 1e-6, 0.0])
+    assert status[0] == OK
 
 
 def test_a_joint_dropout_on_the_trench_is_coasted_within_5_mm_and_tracking_resumes():

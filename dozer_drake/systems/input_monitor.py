@@ -71,7 +71,7 @@ class InputMonitor(LeafSystem):
     controller's samples, check_period_s) it classifies the message (`message_code`) and
     compares it with the message of the previous check: a sequence that advanced by more than
     check_period_s / period_s is a GAP; with check_freeze, a value repeating bit for bit under
-    fresh stamps for settings.freeze_s is FROZEN.
+    fresh stamps for settings.freeze_s (from the check that first read it) is FROZEN.
 
     Input ports:
       value: the signal (size values).
@@ -139,6 +139,23 @@ class InputMonitor(LeafSystem):
         return bool(abs(value[self._pair[0]] - predicted(previous, value, self._pair, elapsed))
                     > jump_tolerance(self._jump, elapsed))
 
+    def _repeat_start(self, context, value: np.ndarray, stamp: np.ndarray) -> float:
+        """Since when the value has repeated bit for bit under fresh stamps: the check that
+        first read it (NaN: it does not repeat the last valid value)."""
+        status = context.get_discrete_state(self._status).get_value()
+        if not (stamp[0] > status[2]
+                and np.array_equal(value, context.get_discrete_state(self._valid).get_value())):
+            return math.nan
+        return status[4] if math.isnan(status[3]) else status[3]
+
+    def _frozen(self, context, value: np.ndarray) -> bool:
+        """Whether the value has repeated for freeze_s by now (read between the checks too,
+        so that the sample that finds a freeze already reads the coasted value)."""
+        if self._freeze_s == math.inf:
+            return False
+        start = self._repeat_start(context, value, self._stamp.Eval(context))
+        return context.get_time() - start >= self._freeze_s - 1e-9
+
     def _check(self, context, discrete_state):
         t = context.get_time()
         value, stamp = self._value.Eval(context), self._stamp.Eval(context)
@@ -148,9 +165,10 @@ class InputMonitor(LeafSystem):
         previous = context.get_discrete_state(self._valid).get_value()
         if code == OK and self._jumped(context, value):
             code = JUMP
-        if code == OK and stamp[0] > last_sequence and np.array_equal(value, previous):
-            repeating_since = t if math.isnan(repeating_since) else repeating_since
-            if t - repeating_since >= self._freeze_s:
+        repeat_start = self._repeat_start(context, value, stamp)
+        if code == OK and not math.isnan(repeat_start):
+            repeating_since = repeat_start
+            if t - repeat_start >= self._freeze_s - 1e-9:
                 code = FROZEN
         elif code == OK:
             repeating_since = math.nan
@@ -167,7 +185,8 @@ class InputMonitor(LeafSystem):
     def _calc_value(self, context, output: BasicVector):
         code = context.get_discrete_state(self._status).GetAtIndex(0)
         value = self._value.Eval(context)
-        if code != FROZEN and self._code(context) == OK and not self._jumped(context, value):
+        if (code != FROZEN and self._code(context) == OK and not self._jumped(context, value)
+                and not self._frozen(context, value)):
             output.SetFromVector(value)
             return
         if self._coasted.HasValue(context):
