@@ -335,7 +335,8 @@ def test_a_killed_controller_leaves_the_valve_driver_to_centre_the_spool_and_the
 
 
 def test_a_killed_machine_is_reported_as_the_lost_peer_within_two_sample_times():
-    scenario, result, metrics = _run("[!ProcessKill {process: machine, at_s: 0.5}]", 1.0)
+    # Long enough for the safe state (coast_s after the inputs went stale).
+    scenario, result, metrics = _run("[!ProcessKill {process: machine, at_s: 0.5}]", 1.5)
     t, fault = result.logs["time"], result.logs["fault"]
     lost = _first(t, fault[:, 0] == PEER_LOST) - 0.01  # the logged sample after the check
     assert 0.5 < lost <= 0.5 + 2 * TS
