@@ -7,7 +7,8 @@ From a run folder of `dozer-drake run` (its timeseries.npz and scenario.yaml):
     sample (as `systems.state_coaster.ModelCoaster` does with valid pressures); the worst
     edge drift over the run's start samples;
   - with --fault-start S, a run with sensors on (measured_state logged) whose joint was silent
-    from S on: the coasted angle the controller read against the true one, within T of S.
+    from S on: the coasted angle the controller read against the true one (of the instant
+    the reading stands for: `Scenario.measurement_age_s` earlier), within T of S.
 
     dozer-drake run trench --set nmpc.timing.deadline_ms=.inf --out /tmp/trench
     python diagrams/coasting_drift.py /tmp/trench
@@ -79,7 +80,10 @@ def main() -> None:
     t = logs["time"]
     lever = edge_lever_m(controller_params(scenario).arm, logs["body_pose"][0],
                          logs["joint_state"][0, 0])
-    off = np.abs(logs["measured_state"][:, 0] - logs["joint_state"][:, 0])
+    # The state read at t is the sensors' of t - age (their hold and bus delay).
+    shift = round(scenario.measurement_age_s() / (t[1] - t[0]))
+    off = np.abs(logs["measured_state"][shift:, 0] - logs["joint_state"][:t.size - shift, 0])
+    t = t[shift:]
     print(f"before the fault: |read - true| up to {1e3 * off[t < args.fault_start].max():.3f} "
           "mrad")
     for n in SAMPLES:

@@ -227,20 +227,28 @@ class FaultHandling:
 
     0.75 s from a measurement of how far the coasted joint drifts from the truth on the
     trench (the body driving and pitching into it; the model knows nothing of the body's
-    accelerations), `diagrams/coasting_drift.py`: with sensors on (their noise reaches the
-    model through the pressures it restarts from at every sample), the joint's sensor silent
-    over 5 s from 2 s or from 5 s (coast_s = 5), the coasted angle was off the true one by at
-    most 0.90 mrad within the bound (19 samples, 0.76 s: the safe state is decided at the
-    samples; 1.10 mrad within 0.8 s, 1.45 within 1 s, 2.6-2.8 within 2 s), 3.0 mm of edge at
-    the arm's 3.3 m lever, which with the trench's 1.5 mm of tracking error without faults
-    stays within the 5 mm the edge may go below the design. With exact sensors it drifts
-    less: the model stepped from every logged sample of a run without faults under the
-    logged commands (pressures reset to the truth at each sample, as the coaster does)
+    accelerations), `diagrams/coasting_drift.py`, the joint's sensor silent over 5 s from 2 s
+    or from 5 s (coast_s = 5). With sensors on (their noise reaches the model through the
+    pressures it restarts from at every sample) the coasted angle was off the true one (of
+    the instant the reading stands for) by at most 0.97 mrad within the bound (19 samples,
+    0.76 s: the safe state is decided at the samples; 0.71 within 0.6 s, 1.34 within 1 s),
+    3.2 mm of edge at the arm's 3.3 m lever, which with the trench's 1.5 mm of tracking error
+    without faults stays within the 5 mm the edge may go below the design. With exact
+    sensors less: the model stepped from every logged sample of a run without faults under
+    the logged commands (pressures reset to the truth at each sample, as the coaster does)
     drifted by at most 2.6 mm of edge in 19 samples, and 5 s of a silent joint, of NaN
-    pressures or of both left the edge within 1.8, 1.6 and 2.3 mm of the design. The faults
-    study's windows (0.5 s) are coasted through without a safe state; before (0.2 s, the
-    input held) the safe state held the blade on the body while the body carried it 56-76 mm
-    below the design."""
+    pressures or of both left the edge within 1.8, 1.6 and 2.3 mm of the design.
+
+    Not within 5 mm under a model off the plant: at two corners of the `realistic` study
+    (the model's flow gain and arm mass +10 and +20 %, bulk modulus and overlaps -30 and
+    -20 %, and the opposite corner; its sensors, delays and load observer) the coasted angle
+    drifted 0.64-0.95 mrad in 0.2 s and 2.2-2.4 in 0.6 s (up to 9.5 mm of edge), and at the
+    first a 0.5 s joint dropout at 3 s took the edge 15.3 mm below the design (6.9 mm
+    without the fault). A shorter bound is worse there, not better:
+    the safe state holds the blade on a body that carries it down (52.9 mm at coast_s = 0.3,
+    76.6 mm at 0.2). The faults study's windows (0.5 s) are coasted through without a safe
+    state; before (0.2 s, the input held) the trench's edge went 56-76 mm below the
+    design."""
     freeze_s: float = 0.08
     """A joint or pressure reading that repeats bit for bit (fresh stamps) this long after the
     controller's check that first read it is frozen, in (0, 5] s; checked with
