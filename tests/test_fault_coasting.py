@@ -85,7 +85,7 @@ def test_the_model_coasted_state_is_the_models_own_integration_under_the_command
     diagram = builder.Build()
     simulator = Simulator(diagram)
     context = coaster.GetMyMutableContextFromRoot(simulator.get_mutable_context())
-    context.SetDiscreteState(np.concatenate([START, [0.0, 0.0, 0.0]]))
+    context.SetDiscreteState(np.concatenate([START, [0.0, 0.0, 0.0, 1.0]]))
     x = model_state(*START)
     for k, u in enumerate(COMMANDS):
         # Mid-sample (the output between samples) and at the next sample.
@@ -99,17 +99,21 @@ def test_the_model_coasted_state_is_the_models_own_integration_under_the_command
     assert abs(coasted[0] - START[0]) > 1e-3  # the blade moved: the test has something to see
 
 
-def test_a_valid_reading_resets_the_coasted_state_at_each_sample(model):
+@pytest.mark.parametrize("flow_gain", [None, 1.1])
+def test_a_valid_reading_resets_the_coasted_state_at_each_sample(model, flow_gain):
     # A measured state read at t_k: one sample later the output is the model's prediction
-    # from it, not from what the coaster predicted before.
+    # from it, not from what the coaster predicted before; with the NMPC's estimated flow
+    # gain (read at t_k), that of the model's valve flowing as much more.
     coaster = ModelCoaster(model, TS)
     context = coaster.CreateDefaultContext()
     coaster.GetInputPort("state").FixValue(context, START)
     coaster.GetInputPort("command").FixValue(context, [0.3])
+    if flow_gain is not None:
+        coaster.GetInputPort("flow_gain").FixValue(context, [flow_gain])
     context.SetTime(0.4)
     context.SetDiscreteState(coaster.EvalUniquePeriodicDiscreteUpdate(context))
     context.SetTime(0.4 + TS)
-    expected = _rk4(model, model_state(*START), 0.3, TS, 200)
+    expected = _rk4(model.with_flow_gain(flow_gain or 1.0), model_state(*START), 0.3, TS, 200)
     expected[2:4] *= PA_PER_MPA
     _check_close(coaster.GetOutputPort("state").Eval(context), expected)
     # Before its first sample it has nothing to coast on.
