@@ -437,17 +437,19 @@ EDGE_LEVER_M = 3.41
 def _machine_alone(scenario, command: float):
     from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
+    from dozer_drake.systems.command_stamp import command_message
+
     from dozer_drake.build.machine import build_machine, set_machine_initial_state
 
     machine = build_machine(scenario)
     simulator = Simulator(machine)
     ApplySimulatorConfig(scenario.simulator, simulator)
     context = simulator.get_mutable_context()
-    machine.GetInputPort("valve_command").FixValue(context, [command])
-    # Command 1, sent at t = 0, with no reference (the valve driver's band off): the driver
-    # passes it until its watchdog time.
-    machine.GetInputPort("command_stamp").FixValue(context, [1.0, 0.0])
-    machine.GetInputPort("command_reference").FixValue(context, [np.nan, 0.0])
+    # Message 1, sent at t = 0, the command throughout its plan, with no reference (the valve
+    # driver's band off): the driver passes it until its watchdog time.
+    size = machine.GetInputPort("command_plan").size()
+    for name, value in command_message([command] * size, 1, 0.0).items():
+        machine.GetInputPort(name).FixValue(context, value)
     set_machine_initial_state(machine, context, scenario)
     simulator.Initialize()
 

@@ -11,6 +11,7 @@ from dozer_drake.build.machine import (build_machine, edge_load_source, edge_loa
                                        set_machine_initial_state)
 from dozer_drake.scenario import EdgeLoad, Scenario, TestLaw
 from dozer_drake.systems.plant import ConstantSource, EdgeForceOnBlade
+from dozer_drake.systems.command_stamp import command_message
 
 
 def test_the_output_is_the_value_and_follows_the_parameter():
@@ -50,8 +51,7 @@ def test_a_constant_edge_load_is_turned_into_a_spatial_force_once_per_run(monkey
                         test_law=TestLaw(times_s=[0.0], theta1_rad=[0.0]))
     builder = DiagramBuilder()
     machine = builder.AddNamedSystem("machine", build_machine(scenario))
-    for name, value in (("valve_command", [0.0]), ("command_stamp", [1.0, 0.0]),
-                        ("command_reference", [np.nan, 0.0])):
+    for name, value in command_message([0.0], 1, 0.0).items():
         source = builder.AddSystem(ConstantVectorSource(value))
         builder.Connect(source.get_output_port(), machine.GetInputPort(name))
     simulator = Simulator(builder.Build())

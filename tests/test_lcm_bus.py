@@ -26,6 +26,7 @@ import dozer_drake
 from dozer_drake.bus import codec
 from dozer_drake.control.records import FIELD_NAMES
 from dozer_drake.bus.dozer_lcm import signal_t, valve_command_t
+from dozer_drake.systems.command_stamp import command_checksum, command_message
 
 BUS = Path(dozer_drake.__file__).parent / "bus"
 REPO = Path(dozer_drake.__file__).parents[1]
@@ -81,13 +82,17 @@ def test_a_sensor_reading_survives_the_bus_with_its_stamp():
     np.testing.assert_allclose(output("stamp"), [6.0, 0.05], rtol=0, atol=1e-12)
 
 
-def test_a_valve_command_survives_the_bus_with_its_stamp_and_reference():
-    sources = {"valve_command": [-0.3125], "command_stamp": [7.0, 0.24],
-               "command_reference": [0.0125, -0.2]}
+def test_a_valve_command_survives_the_bus_with_its_plan_stamp_reference_and_checksum():
+    sources = command_message([-0.3125, 0.25, 0.5, -1.0, 0.0625], 7.0, 0.24, [0.0125, -0.2])
     output = _round_trip(DrakeLcm("memq://"), "DOZER_TEST_COMMAND", valve_command_t,
-                         codec.CommandEncoder(), codec.CommandDecoder(), sources, 0.04, 0.1)
+                         codec.CommandEncoder(5), codec.CommandDecoder(5), sources, 0.04, 0.1)
     for name, value in sources.items():
         np.testing.assert_allclose(output(name), value, rtol=0, atol=1e-12)
+    assert output("valve_command")[0] == -0.3125  # the plan's first, logged by the machine
+    # The checksum still matches what arrives: the time crossed as integer microseconds.
+    received = {name: output(name) for name in sources}
+    assert received["command_checksum"][0] == command_checksum(
+        received["command_plan"], received["command_reference"], *received["command_stamp"])
 
 
 def test_a_message_of_the_wrong_size_reads_as_invalid_and_none_yet_as_zero():
@@ -241,7 +246,7 @@ def test_a_controller_replayed_offline_on_a_log_of_the_bus_sends_the_commands_it
     for event in lcm.EventLog(str(path), "r"):
         if event.channel == "DOZER_VALVE_COMMAND":
             message = valve_command_t.decode(event.data)
-            sent[message.sequence] = message.command
+            sent[message.sequence] = message.plan[0]  # the command for now
     assert sorted(sent) == list(range(1, 6))  # t = 0, 0.04, ..., 0.16
     assert replay_controller(scenario, path, tmp_path / "replay", quiet=True) == 0
     with np.load(tmp_path / "replay" / "controller.npz") as replayed:

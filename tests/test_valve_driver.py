@@ -13,6 +13,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from dozer_drake.parameters import MachineParams, ValveDriverSettings
+from dozer_drake.systems.command_stamp import MESSAGE_PORTS, command_message
 from dozer_drake.systems.valve import SpoolValve
 from dozer_drake.systems.valve_driver import ValveDriver
 
@@ -26,11 +27,16 @@ def _driver(**settings) -> ValveDriver:
 
 def _fix(driver, context, command=0.5, stamp=(1.0, 0.0), reference=(math.nan, 0.0),
          theta1=0.0, pitch=0.0):
-    driver.GetInputPort("command").FixValue(context, [command])
-    driver.GetInputPort("command_stamp").FixValue(context, list(stamp))
-    driver.GetInputPort("command_reference").FixValue(context, list(reference))
+    """A one-command message (its checksum right) and the machine's own state."""
+    for name, value in command_message([command], *stamp, reference).items():
+        driver.GetInputPort(name).FixValue(context, value)
     driver.GetInputPort("joint_state").FixValue(context, [theta1, 0.0])
     driver.GetInputPort("body_pose").FixValue(context, [0.0, 0.0, pitch])
+
+
+def _latch(driver, context):
+    """The driver's update at its sample time (context's), applied."""
+    context.SetDiscreteState(driver.EvalUniquePeriodicDiscreteUpdate(context))
 
 
 def _spool_command(driver, context, t):
@@ -71,7 +77,7 @@ def test_a_stale_command_ramps_the_spool_to_centre_as_its_own_dynamics_say():
     driver = builder.AddNamedSystem("driver", ValveDriver(settings, MACHINE, TS))
     valve = builder.AddNamedSystem("valve", SpoolValve(MACHINE.valve))
     builder.Connect(driver.GetOutputPort("spool_command"), valve.GetInputPort("command"))
-    for name in ("command", "command_stamp", "command_reference", "joint_state", "body_pose"):
+    for name in (*MESSAGE_PORTS, "joint_state", "body_pose"):
         builder.ExportInput(driver.GetInputPort(name), name)
     diagram = builder.Build()
     simulator = Simulator(diagram)
@@ -142,8 +148,7 @@ def test_an_invalid_command_leaves_the_latest_valid_one_in_force():
     context = driver.CreateDefaultContext()
     _fix(driver, context, command=0.3, stamp=(1.0, 0.0))
     # The latch at the controller's sample time takes the valid command.
-    state = driver.EvalUniquePeriodicDiscreteUpdate(context)
-    context.SetDiscreteState(state.get_vector().get_value())
+    _latch(driver, context)
     _fix(driver, context, command=math.nan, stamp=(2.0, 0.04))
     assert _spool_command(driver, context, 0.05) == 0.3
     _fix(driver, context, command=0.9, stamp=(3.0, math.inf))  # a garbled stamp
@@ -194,9 +199,10 @@ def test_the_machine_holds_the_blade_once_its_commands_stop():
     simulator = Simulator(machine)
     ApplySimulatorConfig(scenario.simulator, simulator)
     context = simulator.get_mutable_context()
-    machine.GetInputPort("valve_command").FixValue(context, [0.5])
-    machine.GetInputPort("command_stamp").FixValue(context, [1.0, 0.0])
-    machine.GetInputPort("command_reference").FixValue(context, [math.nan, 0.0])
+    # One message: the plan 0.5 throughout (the machine's plan length, the NMPC's Nc).
+    size = machine.GetInputPort("command_plan").size()
+    for name, value in command_message([0.5] * size, 1, 0.0).items():
+        machine.GetInputPort(name).FixValue(context, value)
     set_machine_initial_state(machine, context, scenario)
     simulator.Initialize()
     wn, xi = scenario.plant.valve.natural_frequency_rad_s, scenario.plant.valve.damping_ratio

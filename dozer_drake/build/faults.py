@@ -31,8 +31,6 @@ gates itself."""
 STREAMS = {name: 100 + i for i, name in enumerate(SIGNALS + (COMMAND,))}
 """The draw stream of each signal's injector (`systems.fault_injection.draw`)."""
 
-COMMAND_SIZE = 3
-"""The command message's values: [u, command_reference (2)]."""
 
 
 def signal_faults(scenario: Scenario, signal: str) -> list:
@@ -95,22 +93,25 @@ def add_fault_injector(builder: DiagramBuilder, scenario: Scenario, signal: str,
     return injector.GetOutputPort("value"), injector.GetOutputPort("stamp")
 
 
-def add_command_faults(builder: DiagramBuilder, scenario: Scenario, command: OutputPort,
-                       stamp: OutputPort, reference: OutputPort
-                       ) -> tuple[OutputPort, OutputPort, OutputPort]:
-    """The command message (valve_command, command_stamp, command_reference) as the machine's
-    valve driver receives it: through a FaultInjector ("valve_command_faults", on the message
-    [u, reference]) when a fault acts on the command, unchanged otherwise."""
+def add_command_faults(builder: DiagramBuilder, scenario: Scenario, plan: OutputPort,
+                       stamp: OutputPort, reference: OutputPort, checksum: OutputPort
+                       ) -> tuple[OutputPort, OutputPort, OutputPort, OutputPort]:
+    """The command message (`build.machine.COMMAND_INPUTS`: plan, stamp, reference, checksum)
+    as the machine's valve driver receives it: through a FaultInjector ("valve_command_faults",
+    on the message's values [plan (n), reference (2), checksum]) when a fault acts on the
+    command, unchanged otherwise. The checksum was computed by the controller: a value the
+    injector garbles no longer matches it, as a bit error on the wire would not."""
     if not signal_faults(scenario, COMMAND):
-        return command, stamp, reference
-    message = builder.AddNamedSystem("valve_command_message", Multiplexer([1, 2]))
-    builder.Connect(command, message.get_input_port(0))
-    builder.Connect(reference, message.get_input_port(1))
+        return plan, stamp, reference, checksum
+    sizes = [plan.size(), 2, 1]
+    message = builder.AddNamedSystem("valve_command_message", Multiplexer(sizes))
+    for i, port in enumerate((plan, reference, checksum)):
+        builder.Connect(port, message.get_input_port(i))
     value, stamp = add_fault_injector(builder, scenario, COMMAND, message.get_output_port(),
                                       stamp)
-    split = builder.AddNamedSystem("valve_command_received", Demultiplexer([1, 2]))
+    split = builder.AddNamedSystem("valve_command_received", Demultiplexer(sizes))
     builder.Connect(value, split.get_input_port())
-    return split.get_output_port(0), stamp, split.get_output_port(1)
+    return split.get_output_port(0), stamp, split.get_output_port(1), split.get_output_port(2)
 
 
 def connect_signal(builder: DiagramBuilder, scenario: Scenario, signal: str,

@@ -19,12 +19,14 @@ from dozer_drake.build.world_sensing import add_world_sensors
 from dozer_drake.build.scenario_physics import (
     body_path,
     check_physics,
+    command_plan_length,
     initial_conditions,
     original_ground,
 )
 from dozer_drake.model import physics
 from dozer_drake.scenario import EdgeLoad, Scenario
 from dozer_drake.systems.body_motion import BodyMotionSource
+from dozer_drake.systems.command_stamp import MESSAGE_PORTS, CommandStamp
 from dozer_drake.systems.hydraulics import CylinderHydraulics
 from dozer_drake.systems.plant import (
     BladeEdgeSensor,
@@ -50,7 +52,7 @@ SENSED_SIGNALS = ("joint", "pressures", "body_pose", "body_velocity", "spool")
 `SensorParams.reads_spool`."""
 
 
-COMMAND_INPUTS = ("valve_command", "command_stamp", "command_reference")
+COMMAND_INPUTS = MESSAGE_PORTS
 """The machine's input ports: a controller's outputs of these names (`build_controller`)."""
 
 
@@ -100,8 +102,10 @@ def connect_command_replay(builder: DiagramBuilder, machine: Diagram, times: np.
                            commands: np.ndarray) -> ZeroOrderHold:
     """Feeds `machine` (a subsystem of `builder`) a command sequence as a controller would send
     it: commands[k] from times[k] on (held by a ZeroOrderHold of the sample period, returned so
-    that its state can be set), each with a fresh stamp [k + 1, times[k]] (the valve driver's
-    watchdog never trips) and no reference (its band off). times: uniform sample times from 0."""
+    that its state can be set), each in a message of its own (the command repeated as the
+    machine's plan, `CommandStamp`: a fresh stamp [k + 1, times[k]], so the valve driver's
+    watchdog never trips) with no reference (its band off). times: uniform sample times from 0.
+    """
     times, commands = np.asarray(times, float), np.asarray(commands, float)
     period = float(times[1] - times[0])
     breaks = np.append(times, times[-1] + period)
@@ -109,13 +113,16 @@ def connect_command_replay(builder: DiagramBuilder, machine: Diagram, times: np.
         breaks, np.append(commands, commands[-1])[None, :])))
     hold = builder.AddSystem(ZeroOrderHold(period, 1))
     builder.Connect(held.get_output_port(), hold.get_input_port())
-    builder.Connect(hold.get_output_port(), machine.GetInputPort("valve_command"))
-    sequence = np.arange(1, len(times) + 2, dtype=float)
-    stamps = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
-        breaks, np.vstack([sequence, breaks]))))
-    builder.Connect(stamps.get_output_port(), machine.GetInputPort("command_stamp"))
+    size = machine.GetInputPort("command_plan").size()
+    plan = builder.AddSystem(MatrixGain(np.ones((size, 1))))
+    builder.Connect(hold.get_output_port(), plan.get_input_port())
+    stamp = builder.AddSystem(CommandStamp(period, size))
+    builder.Connect(plan.get_output_port(), stamp.GetInputPort("plan"))
     no_reference = builder.AddSystem(ConstantVectorSource([np.nan, 0.0]))
-    builder.Connect(no_reference.get_output_port(), machine.GetInputPort("command_reference"))
+    builder.Connect(no_reference.get_output_port(), stamp.GetInputPort("reference"))
+    builder.Connect(plan.get_output_port(), machine.GetInputPort("command_plan"))
+    for name in ("command_stamp", "command_reference", "command_checksum"):
+        builder.Connect(stamp.GetOutputPort(name), machine.GetInputPort(name))
     return hold
 
 
@@ -126,16 +133,19 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
     ("meshcat_visualizer") shows the plant live. The scenario's physics is checked first
     (`build.scenario_physics.check_physics`).
 
-    Input ports (`COMMAND_INPUTS`), read by the valve driver ("valve_driver", `ValveDriver`:
-    the latest valid command while fresh, else centre; see scenario.valve_driver):
-      valve_command: the valve command u (normalised, [-1, 1] after the valve's saturation).
+    Input ports (`COMMAND_INPUTS`: one command message), read by the valve driver
+    ("valve_driver", `ValveDriver`: the element for now of the newest valid plan while
+    messages come, else centre; see scenario.valve_driver):
+      command_plan: the controller's plan [u_0, ..., u_{n-1}] (normalised, [-1, 1] after the
+        valve's saturation; n = `command_plan_length`), u_j for the sample time stamp + j Ts.
         The pilot stage passes the driver's command to the spool delays.valve_dead_time_s
         later: the pilot stage latches each command that long after it was sent, and the
         controller sends one every nmpc.timing.sample_time_s (a ZeroOrderHold
         "valve_dead_time" of that period offset by the dead time: exactly a delay of the held
         command).
-      command_stamp: [sequence, sent time (s)] of that command.
+      command_stamp: [sequence, sent time (s)] of that message.
       command_reference: [theta1_ref (rad), ...] the controller tracked when it sent it.
+      command_checksum: its CRC-32 (`systems.command_stamp.command_checksum`).
     Output ports a controller reads (`SENSED_SIGNALS`; through the sensors, sampled, noisy and
     delayed, with sensors.enabled; the exact signals otherwise):
       joint: [theta1 (rad), theta1_dot (rad/s)].
@@ -231,14 +241,14 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
                     plant.get_applied_generalized_force_input_port())
 
     driver = add("valve_driver", ValveDriver(scenario.valve_driver, params,
-                                             scenario.nmpc.timing.sample_time_s))
+                                             scenario.nmpc.timing.sample_time_s,
+                                             command_plan_length(scenario)))
     builder.Connect(joint_state.get_output_port(), driver.GetInputPort("joint_state"))
     builder.Connect(body_pose.get_output_port(), driver.GetInputPort("body_pose"))
     builder.Connect(driver.GetOutputPort("spool_command"),
                     _pilot_stage(builder, scenario, valve))
     for name in COMMAND_INPUTS:
-        builder.ExportInput(driver.GetInputPort("command" if name == "valve_command" else name),
-                            name)
+        builder.ExportInput(driver.GetInputPort(name), name)
     sensed = _add_sensors(builder, scenario, {
         "joint": joint_state.get_output_port(),
         "pressures": hydraulics.GetOutputPort("pressures"),

@@ -75,6 +75,13 @@ def controller_params(scenario: Scenario) -> MachineParams:
     return apply_model_error(base, scenario.model_error) if scenario.model_error else base
 
 
+def command_plan_length(scenario: Scenario) -> int:
+    """How many commands a valve command message carries (`systems.command_stamp`): the
+    NMPC's control horizon Nc (its plan from the sample on), or 1 for the test law (a law
+    without a plan sends its command alone)."""
+    return scenario.nmpc.problem.control_horizon if scenario.controller == "nmpc" else 1
+
+
 def initial_conditions(scenario: Scenario) -> InitialConditions:
     """The state the run starts from at t = 0, derived from the fields (none is changed).
 

@@ -94,21 +94,24 @@ class SignalDecoder(LeafSystem):
 
 
 class CommandEncoder(LeafSystem):
-    """The controller's command ports as a `valve_command_t`.
+    """The controller's command message ports (`build.machine.COMMAND_INPUTS`) as a
+    `valve_command_t`.
 
     Input ports:
-      valve_command: u (1).
+      command_plan: the plan (plan_size).
       command_stamp: [sequence, time (s)] of the sample that computed it.
       command_reference: the reference tracked then (2).
+      command_checksum: its CRC-32 (`systems.command_stamp.command_checksum`).
     Output ports:
       message: a dozer_lcm.valve_command_t.
     """
 
-    def __init__(self):
+    def __init__(self, plan_size: int = 1):
         super().__init__()
-        self._command = self.DeclareVectorInputPort("valve_command", 1)
+        self._plan = self.DeclareVectorInputPort("command_plan", plan_size)
         self._stamp = self.DeclareVectorInputPort("command_stamp", 2)
         self._reference = self.DeclareVectorInputPort("command_reference", 2)
+        self._checksum = self.DeclareVectorInputPort("command_checksum", 1)
         self.DeclareAbstractOutputPort("message",
                                        lambda: AbstractValue.Make(valve_command_t()),
                                        self._calc)
@@ -118,34 +121,58 @@ class CommandEncoder(LeafSystem):
         sequence, sent_s = self._stamp.Eval(context)
         message.utime = to_utime(sent_s)
         message.sequence = int(sequence)
-        message.command = float(self._command.Eval(context)[0])
+        message.plan = [float(u) for u in self._plan.Eval(context)]
+        message.size = len(message.plan)
         message.reference = [float(v) for v in self._reference.Eval(context)]
+        checksum = self._checksum.Eval(context)[0]
+        # A NaN checksum (no valid stamp yet) goes as -1, which no CRC-32 is.
+        message.checksum = int(checksum) if math.isfinite(checksum) else -1
         output.set_value(message)
 
 
 class CommandDecoder(LeafSystem):
-    """A received `valve_command_t` as the machine's command ports (`build.machine.
+    """A received `valve_command_t` as the machine's command message ports (`build.machine.
     COMMAND_INPUTS`); before the first message, sequence 0 (the valve driver acts on none).
 
     Input ports:
       message: a dozer_lcm.valve_command_t.
     Output ports:
-      valve_command: u (1).
+      command_plan: its plan (plan_size); zeros before the first message, NaN if the message
+        has another size (invalid to the driver).
       command_stamp: [sequence, time (s)].
       command_reference: the reference it carries (2).
+      command_checksum: its checksum.
+      valve_command: the plan's first command, u for now (the machine process logs it as the
+        command the controller sent).
     """
 
-    def __init__(self):
+    def __init__(self, plan_size: int = 1):
         super().__init__()
+        self._size = plan_size
         self._message = self.DeclareAbstractInputPort(
             "message", AbstractValue.Make(valve_command_t()))
-        self.DeclareVectorOutputPort(
-            "valve_command", 1,
-            lambda context, out: out.SetAtIndex(0, self._message.Eval(context).command))
+        self.DeclareVectorOutputPort("command_plan", plan_size, self._calc_plan)
         self.DeclareVectorOutputPort("command_stamp", 2, self._calc_stamp)
         self.DeclareVectorOutputPort(
             "command_reference", 2,
             lambda context, out: out.SetFromVector(self._message.Eval(context).reference))
+        self.DeclareVectorOutputPort(
+            "command_checksum", 1,
+            lambda context, out: out.SetAtIndex(0, float(self._message.Eval(context).checksum)))
+        self.DeclareVectorOutputPort(
+            "valve_command", 1,
+            lambda context, out: out.SetAtIndex(0, self._plan(context)[0]))
+
+    def _plan(self, context) -> np.ndarray:
+        message = self._message.Eval(context)
+        if message.sequence == 0:
+            return np.zeros(self._size)
+        if message.size != self._size:
+            return np.full(self._size, math.nan)
+        return np.asarray(message.plan, float)
+
+    def _calc_plan(self, context, output: BasicVector):
+        output.SetFromVector(self._plan(context))
 
     def _calc_stamp(self, context, output: BasicVector):
         message = self._message.Eval(context)

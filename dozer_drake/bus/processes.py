@@ -27,6 +27,7 @@ from dozer_drake.build.diagram import (
 )
 from dozer_drake.build.faults import add_command_faults, connect_signal
 from dozer_drake.build.machine import COMMAND_INPUTS, build_machine
+from dozer_drake.build.scenario_physics import command_plan_length
 from dozer_drake.bus.channels import COMMAND_CHANNEL, SENSED_SIGNALS, channel
 from dozer_drake.bus.codec import CommandDecoder, CommandEncoder, SignalDecoder, SignalEncoder
 from dozer_drake.bus.dozer_lcm import signal_t, valve_command_t
@@ -57,7 +58,7 @@ def build_machine_process(scenario: Scenario, lcm: DrakeLcmInterface, meshcat=No
     machine = add(MACHINE, build_machine(scenario, meshcat))
     subscriber = add("command_subscriber",
                      LcmSubscriberSystem.Make(COMMAND_CHANNEL, valve_command_t, lcm))
-    decoder = add("command_decoder", CommandDecoder())
+    decoder = add("command_decoder", CommandDecoder(command_plan_length(scenario)))
     builder.Connect(subscriber.get_output_port(), decoder.get_input_port())
     # The command's faults act where it enters the machine, as in-process.
     received = add_command_faults(builder, scenario, *(decoder.GetOutputPort(name)
@@ -115,7 +116,7 @@ def build_controller_process(scenario: Scenario, lcm: DrakeLcmInterface) -> Diag
         # The sensors' faults act where they enter the controller, as in-process.
         connect_signal(builder, scenario, name, decoder.GetOutputPort("value"),
                        decoder.GetOutputPort("stamp"), controller)
-    encoder = add("command_encoder", CommandEncoder())
+    encoder = add("command_encoder", CommandEncoder(command_plan_length(scenario)))
     for name in COMMAND_INPUTS:
         builder.Connect(controller.GetOutputPort(name), encoder.GetInputPort(name))
     publisher = add("command_publisher", LcmPublisherSystem.Make(

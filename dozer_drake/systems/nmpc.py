@@ -64,6 +64,8 @@ class NmpcController(LeafSystem):
       command: the valve command u in [-1, 1], held between samples.
       solve_record: the latest solve's `SolveRecord` as a vector (`SolveRecord.to_vector`);
         time_s is NaN before the first solve.
+      planned_commands: the command held now, then the plan's inputs for the next Nc - 1
+        samples (what the valve driver plays when a command message is lost, `ValveDriver`).
     With the real-time iteration's preparation (the solver's `preparation`), each update ends,
     once the command is set, with the preparation phase of the next solve: the linearisation at
     the state predicted for the next sample (`prepare`), which that solve's feedback phase uses.
@@ -110,6 +112,9 @@ class NmpcController(LeafSystem):
         self._record_index = self.DeclareDiscreteState(no_solve_yet())
         self.DeclareStateOutputPort("command", self._command_index)
         self.DeclareStateOutputPort("solve_record", self._record_index)
+        self.DeclareVectorOutputPort("planned_commands", self.ocp.control_horizon,
+                                     self._calc_planned_commands,
+                                     {self.xd_ticket()})
         self.DeclarePeriodicDiscreteUpdateEvent(timing.sample_time_s, 0.0, self._update)
         # Rti and Acados have a preparation phase (acados's only with nlp_solver "rti").
         self._prepares = (getattr(nmpc.solver, "preparation", False)
@@ -205,6 +210,14 @@ class NmpcController(LeafSystem):
         problem = self.problem_at(predicted, predicted_reference(reference, previous_reference),
                                   tau_ext, pitch, deadline, state_sensitivity=True)
         return self.backend.prepare(problem, shifted_plan(plan)), problem.rollouts
+
+    def _calc_planned_commands(self, context, output):
+        # The plan's first input acts at its solve's sample with command_timing "start" (and,
+        # once released, "measured"), a sample later with "next_sample".
+        plan = context.get_discrete_state(self._plan_index).get_value()
+        later = plan[:-1] if self._timing.command_timing == "next_sample" else plan[1:]
+        output.SetAtIndex(0, context.get_discrete_state(self._command_index).GetAtIndex(0))
+        output.get_mutable_value()[1:] = later
 
     @staticmethod
     def _optional(port, context) -> float:

@@ -1,7 +1,7 @@
 """ValveDriver: the machine's valve driver between the bus and the valve's pilot stage.
 
-It decides what spool command the valve gets from the commands it receives: the latest valid
-one while it is fresh, centre (the valve's safe state: the blade holds) when none is fresh, in
+It decides what spool command the valve gets from the messages it receives: the element for
+now of the newest valid plan while messages keep coming, centre (the valve's safe state: the blade holds) when none is fresh, in
 its start-up interval, and when the command would drive the blade further out of its band
 around the controller's reference.
 """
@@ -15,6 +15,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dozer_drake.model import kinematics, physics
 from dozer_drake.parameters import MachineParams, ValveDriverSettings
+from dozer_drake.systems.command_stamp import command_checksum
 
 SEQUENCE, SENT_S = 0, 1
 """The fields of a command's stamp [sequence, sent time (s)]."""
@@ -31,51 +32,82 @@ def watchdog_gain(age_s: float, watchdog_s: float, ramp_s: float) -> float:
     return 1.0 - late / ramp_s
 
 
-def valid_command(command: float, stamp: np.ndarray) -> bool:
-    """A command the driver may act on: a finite command in the controller's range [-1, 1]
-    (a garbled one reads as anything), a finite time stamp, and a sequence number >= 1 (0 is
-    the empty message a subscriber holds before any arrives)."""
+def valid_command(plan, stamp, reference, checksum: float) -> bool:
+    """A message the driver may act on: every command of its plan finite and in the
+    controller's range [-1, 1], a finite time stamp, a sequence number >= 1 (0 is the empty
+    message a subscriber holds before any arrives), and its checksum that of its contents
+    (`command_checksum`: a value garbled on the way, in range or not, fails it)."""
     # math.isfinite per element, not np.all(np.isfinite(...)): called on every derivative
-    # evaluation, where numpy's reductions on two elements cost more than the driver's logic.
-    return bool(math.isfinite(command) and abs(command) <= 1.0 and math.isfinite(stamp[SEQUENCE])
-                and math.isfinite(stamp[SENT_S]) and stamp[SEQUENCE] >= 1)
+    # evaluation, where numpy's reductions on a few elements cost more than the driver's logic.
+    if not all(math.isfinite(u) and abs(u) <= 1.0 for u in plan):
+        return False
+    if not (math.isfinite(stamp[SEQUENCE]) and math.isfinite(stamp[SENT_S])
+            and stamp[SEQUENCE] >= 1):
+        return False
+    return checksum == command_checksum(plan, reference, stamp[SEQUENCE], stamp[SENT_S])
+
+
+def plan_index(latch_s: float, sent_s: float, sample_time_s: float) -> int:
+    """Which element of a plan sent at sent_s the driver plays in the sample period that began
+    at latch_s: floor((t - sent) / Ts) on the driver's own sample grid (the stamps are on it:
+    round), never before the plan's first."""
+    return max(0, round((latch_s - sent_s) / sample_time_s))
+
+
+LATCH_S, SEEN, ARRIVED_S = 0, 1, 2
+"""The fields of the driver's clock state: [its latest sample time (s), the sequence of the
+latest valid message it saw there, when that message arrived (s)]."""
 
 
 class ValveDriver(LeafSystem):
     """The valve driver (Drake's iiwa driver is the model: keep the latest command, refuse
     commands at start-up, a safe state when they stop).
 
-    Its output is the command it was sent, passed straight through while that command is valid
-    (`valid_command`), fresh and allowed; so, with a controller that sends one every sample
-    time, the valve sees exactly the controller's commands. Otherwise:
-      - a non-finite or out-of-range command or stamp is ignored: the driver acts on the latest valid command
-        it latched (discrete state, sampled at the controller's sample times);
-      - stale (its stamp older than the watchdog time, settings.watchdog_periods sample times,
-        on the machine's clock): the command ramps linearly to centre over settings.ramp_s and
-        stays there until a fresh command arrives;
+    Each message carries the controller's plan: the commands u_0, ..., u_{n-1} for the sample
+    times t_s + j Ts from its stamp t_s on. The driver plays the element of the newest valid
+    message (the highest sequence it has received, `valid_command`) for its own sample period:
+    index floor((t - t_s) / Ts) (`plan_index`), held past the plan's end at its last element.
+    With a controller that sends a message every sample time, that is element 0 of the latest
+    one: the valve sees exactly the controller's commands. Otherwise:
+      - a lost message: the driver goes on with the plan it holds, element after element;
+      - a late message (an older stamp): played at the element for now, not from its start;
+        one older than the plan held is not played at all;
+      - an invalid message (out of range, non-finite, or its checksum wrong: garbled on the
+        way) is ignored: the driver goes on with the plan it holds (latched at the
+        controller's sample times, in discrete state);
+      - watchdog: when no valid message has arrived for settings.watchdog_periods sample times
+        (a controller or a link that has stopped), or when the element it plays began that
+        long ago (a plan run out, or a message older than its plan), the command ramps
+        linearly to centre over settings.ramp_s and stays there until a fresh message
+        arrives. A message arrives, on the driver's clock, at its stamp or at the driver's
+        latest sample time before it was seen, whichever is later: so in one process, and
+        over a bus faster than a sample time, a message every sample is the stamp's age, and
+        the watchdog's timing is that of the stamp alone;
       - in the first settings.startup_s of the driver's time: centre;
       - outside the band: if the edge is more than settings.band_m (world elevation at the
         body's pitch) from where theta1_ref would put it, a command that moves it further
         away is replaced by centre (commands back towards the reference pass).
-    The watchdog compares the stamp with the machine's clock: the two processes share one
-    clock (the controller steps on the machine's sensor stamps, `apps.controller_process`).
+    The driver's clock is the machine's: the two processes share one (the controller steps on
+    the machine's sensor stamps, `apps.controller_process`).
 
-    Input ports:
-      command: the valve command u (normalised; the valve saturates it to [-1, 1]).
-      command_stamp: [sequence (1, 2, ...), sent time (s)] of that command.
+    Input ports (`command_stamp.MESSAGE_PORTS`):
+      command_plan: the plan [u_0, ..., u_{n-1}] (normalised; the valve saturates to [-1, 1]).
+      command_stamp: [sequence (1, 2, ...), sent time (s)] of that message.
       command_reference: [theta1_ref (rad), the controller's second reference value] the
-        controller tracked when it sent the command (only theta1_ref is read).
+        controller tracked when it sent it (only theta1_ref is read).
+      command_checksum: the message's CRC-32 (`command_checksum`).
       joint_state: the machine's own [theta1 (rad), theta1_dot (rad/s)].
       body_pose: the machine's own [x (m), z (m), pitch (rad)].
     Output ports:
       spool_command: the command for the valve's pilot stage (normalised).
-    Discrete state: the latest valid [command, sequence, sent time (s), theta1_ref (rad)]
-      (sequence 0: none yet).
+    Discrete state: the newest valid message [plan (n), sequence, sent time (s), theta1_ref
+      (rad)] (sequence 0: none yet); the clock [LATCH_S, SEEN, ARRIVED_S].
     """
 
     def __init__(self, settings: ValveDriverSettings, machine: MachineParams,
-                 sample_time_s: float):
+                 sample_time_s: float, plan_size: int = 1):
         super().__init__()
+        self._n, self._ts = plan_size, sample_time_s
         self._watchdog_s = settings.watchdog_periods * sample_time_s
         self._ramp_s = settings.ramp_s
         self._startup_s = settings.startup_s
@@ -89,12 +121,14 @@ class ValveDriver(LeafSystem):
                                                                 high)
                                         - physics.piston_position(machine.arm,
                                                                   machine.cylinder, low)))
-        self._command = self.DeclareVectorInputPort("command", 1)
+        self._plan = self.DeclareVectorInputPort("command_plan", plan_size)
         self._stamp = self.DeclareVectorInputPort("command_stamp", 2)
         self._reference = self.DeclareVectorInputPort("command_reference", 2)
+        self._checksum = self.DeclareVectorInputPort("command_checksum", 1)
         self._joint = self.DeclareVectorInputPort("joint_state", 2)
         self._pose = self.DeclareVectorInputPort("body_pose", 3)
-        self._latched = self.DeclareDiscreteState(4)
+        self._held = self.DeclareDiscreteState(plan_size + 3)
+        self._clock = self.DeclareDiscreteState(np.array([0.0, 0.0, -math.inf]))
         # The latch samples at the controller's sample times, when commands change anyway: a
         # per-step event would change the integrator's steps (and so every result).
         self.DeclarePeriodicDiscreteUpdateEvent(sample_time_s, 0.0, self._latch)
@@ -105,27 +139,53 @@ class ValveDriver(LeafSystem):
         """The watchdog time (s)."""
         return self._watchdog_s
 
-    def _received(self, context) -> tuple[float, np.ndarray, float] | None:
-        """The command to act on: (u, stamp, theta1_ref), the input's if valid, else the
-        latched one; None if there is none."""
-        # Python floats (item, tolist), not numpy scalars: this runs on every derivative
+    def _input(self, context) -> tuple[list, list, float] | None:
+        """The input message as (plan, stamp, theta1_ref) if it is valid, else None."""
+        # Python floats (tolist), not numpy scalars: this runs on every derivative
         # evaluation, where numpy scalar arithmetic costs more than the logic.
-        u = self._command.Eval(context).item(0)
+        plan = self._plan.Eval(context).tolist()
         stamp = self._stamp.Eval(context).tolist()
-        if valid_command(u, stamp):
-            return u, stamp, self._reference.Eval(context).item(0)
-        latched = context.get_discrete_state(self._latched).get_value()
-        if latched[1] < 1:
+        reference = self._reference.Eval(context)
+        if not valid_command(plan, stamp, reference, self._checksum.Eval(context).item(0)):
             return None
-        return latched[0], latched[1:3], latched[3]
+        return plan, stamp, reference.item(0)
+
+    @staticmethod
+    def _arrived_s(message, clock) -> float:
+        """When the latest valid message arrived: this input's (valid, not seen at the latest
+        sample: it came after that sample, and not before its own stamp), else the clock's."""
+        if message is not None and message[1][SEQUENCE] != clock[SEEN]:
+            return max(message[1][SENT_S], clock[LATCH_S])
+        return clock[ARRIVED_S]
+
+    def _received(self, context) -> tuple[list, list, float, float, float] | None:
+        """The message to act on: (plan, stamp, theta1_ref, its sample period's start, when
+        the latest valid message arrived): the input's if valid and not older than the held
+        one, else the held one; None if there is none."""
+        message = self._input(context)
+        held = context.get_discrete_state(self._held).get_value()
+        clock = context.get_discrete_state(self._clock).get_value().tolist()
+        arrived_s = self._arrived_s(message, clock)
+        if message is not None and message[1][SEQUENCE] >= held[self._n]:
+            return (*message, clock[LATCH_S], arrived_s)
+        if held[self._n] < 1:
+            return None
+        return (held[:self._n].tolist(), held[self._n:self._n + 2].tolist(),
+                held.item(self._n + 2), clock[LATCH_S], arrived_s)
 
     def _latch(self, context, discrete_state):
-        u = self._command.Eval(context)[0]
-        stamp = self._stamp.Eval(context)
-        if valid_command(u, stamp):
-            reference = self._reference.Eval(context)[0]
-            discrete_state.get_mutable_vector(self._latched).SetFromVector(
-                [u, stamp[SEQUENCE], stamp[SENT_S], reference])
+        message = self._input(context)
+        clock = context.get_discrete_state(self._clock).get_value().tolist()
+        seen, arrived_s = clock[SEEN], clock[ARRIVED_S]
+        if message is not None:
+            plan, stamp, theta1_ref = message
+            seen, arrived_s = stamp[SEQUENCE], self._arrived_s(message, clock)
+            held = context.get_discrete_state(self._held).get_value()
+            if stamp[SEQUENCE] > held[self._n]:
+                discrete_state.get_mutable_vector(self._held).SetFromVector(
+                    [*plan, *stamp, theta1_ref])
+        discrete_state.get_mutable_vector(self._clock).SetFromVector(
+            [context.get_time(), seen, arrived_s])
 
     def _away_from_band(self, context, u: float, theta1_ref: float) -> bool:
         """Whether u moves the edge further out of the band around theta1_ref's edge."""
@@ -146,8 +206,12 @@ class ValveDriver(LeafSystem):
         if received is None:
             output.SetAtIndex(0, 0.0)
             return
-        u, stamp, theta1_ref = received
-        u *= watchdog_gain(t - stamp[SENT_S], self._watchdog_s, self._ramp_s)
+        plan, stamp, theta1_ref, latch_s, arrived_s = received
+        index = min(plan_index(latch_s, stamp[SENT_S], self._ts), self._n - 1)
+        # The element's own start: element 0's is the stamp (index * Ts = 0.0 adds nothing).
+        began_s = stamp[SENT_S] + index * self._ts
+        u = plan[index] * watchdog_gain(max(t - arrived_s, t - began_s), self._watchdog_s,
+                                        self._ramp_s)
         if u != 0.0 and self._away_from_band(context, u, theta1_ref):
             u = 0.0
         output.SetAtIndex(0, u)
