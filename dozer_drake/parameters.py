@@ -658,8 +658,16 @@ class ValveDriverSettings:
 
     watchdog_periods: float = 2.5
     """Watchdog time in controller sample times (nmpc.timing.sample_time_s), in [1, 100]:
-    a command older than this (by its time stamp) is stale, and the driver ramps the spool
-    command to centre. 2.5: two commands lost in a row are tolerated, a third is not."""
+    without a valid message for this long (see watchdog_from), the driver ramps the spool
+    command to centre. 2.5: two messages lost in a row are tolerated, a third is not."""
+    watchdog_from: str = "arrival"
+    """What the watchdog time counts from: "arrival": the newest valid message's arrival
+    (no message for the watchdog time: centre, as with one command per message), or the
+    start of the plan element played, whichever is later (a plan run out, or a message older
+    than its plan, is not played beyond it); "plan": the start of the plan element played
+    only: the newest valid plan plays to its end, its last element for the watchdog time, then
+    centre (a controller that stops leaves its whole plan played: (Nc - 1 + watchdog_periods)
+    Ts after its last message)."""
     ramp_s: float = 0.02
     """Duration of the ramp of the spool command from the last valid command to centre (s), in
     [0, 1]: a ramp rather than a step, so that the closing spool does not spike the chamber
@@ -679,6 +687,8 @@ class ValveDriverSettings:
         _require(math.isfinite(self.watchdog_periods) and 1 <= self.watchdog_periods <= 100,
                  "ValveDriverSettings.watchdog_periods", "[1, 100] sample times",
                  self.watchdog_periods)
+        _require(self.watchdog_from in ("arrival", "plan"), "ValveDriverSettings.watchdog_from",
+                 "'arrival' or 'plan'", self.watchdog_from)
         _require(math.isfinite(self.ramp_s) and 0 <= self.ramp_s <= 1,
                  "ValveDriverSettings.ramp_s", "[0, 1] s", self.ramp_s)
         _require(math.isfinite(self.startup_s) and 0 <= self.startup_s <= 10,

@@ -252,3 +252,51 @@ def test_a_bit_flipped_on_the_wire_is_refused_by_the_driver():
     data[8 + 8 + 8 + 4 + 7] ^= 0x01
     assert valve_command_t.decode(bytes(data)).plan[0] != 0.25
     assert not received()
+
+
+def test_with_the_watchdog_from_the_plan_a_stopped_controller_s_plan_plays_to_its_end():
+    """watchdog_from "plan": the last message at t = 0 plays all five elements, its last
+    (begun at 4 Ts) for 2.5 Ts, then the ramp: centre (4 + 2.5) Ts + ramp_s after it."""
+    plan = [0.1, -0.2, 0.3, -0.4, 0.5]
+    driver = _driver(watchdog_from="plan")
+    simulator = Simulator(driver)
+    context = simulator.get_mutable_context()
+    _fix(driver, context, plan, 1, 0.0)
+    end = 4 * TS + WATCHDOG_S
+    for t, expected in [(0.01, plan[0]), (0.13, plan[3]), (0.17, plan[4]),
+                        (end - 1e-9, plan[4]), (end + 0.5 * SETTINGS.ramp_s, 0.5 * plan[4]),
+                        (end + SETTINGS.ramp_s, 0.0)]:
+        simulator.AdvanceTo(t)
+        assert driver.GetOutputPort("spool_command").Eval(context)[0] == pytest.approx(
+            expected, abs=1e-12), t
+    with pytest.raises(ValueError, match=r"ValveDriverSettings.watchdog_from = 'stamp' is "
+                                         r"invalid: accepted 'arrival' or 'plan'"):
+        ValveDriverSettings(watchdog_from="stamp")
+
+
+def test_the_driver_reports_the_element_it_plays_and_the_outcome_names_it():
+    from dozer_drake.analysis.faults import fault_metrics
+
+    plan = [0.1, -0.2, 0.3, -0.4, 0.5]
+    driver = _driver()
+    simulator = Simulator(driver)
+    context = simulator.get_mutable_context()
+    _fix(driver, context, plan, 1, 0.0)
+    elements = []
+    for t in (0.01, 0.05, 0.09):
+        simulator.AdvanceTo(t)
+        elements.append(driver.GetOutputPort("plan_element").Eval(context)[0])
+    assert elements == [0.0, 1.0, 2.0]
+    fresh = driver.CreateDefaultContext()
+    _fix(driver, fresh, plan, 0, 0.0)  # sequence 0: no message yet
+    assert driver.GetOutputPort("plan_element").Eval(fresh)[0] == -1.0
+    # A run whose driver played element 1 at t = 0.5 and never centred.
+    t = np.arange(0.0, 1.0, 0.01)
+    element = np.where(np.isclose(t, 0.5), 1.0, 0.0)
+    command = np.full_like(t, 0.2)
+    metrics = fault_metrics(t, np.zeros((t.size, 4)), np.zeros_like(t), command, command,
+                            ["joint"], element)
+    assert metrics["fault_driver_plan_s"] == 0.5
+    assert metrics["fault_outcome"] == "valve driver played its plan"
+    assert fault_metrics(t, np.zeros((t.size, 4)), np.zeros_like(t), command, command,
+                         ["joint"], np.zeros_like(t))["fault_outcome"] == "not flagged"

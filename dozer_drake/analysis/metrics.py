@@ -260,7 +260,9 @@ def compute_metrics(result: SimulationResult) -> dict:
     if "fault" in logs:  # a test law's over LCM stays in its controller process
         metrics |= fault_metrics(t, logs["fault"], e_world, command,
                                  logs["driver_command"][:, 0] if "driver_command" in logs
-                                 else None, list(MONITORED))
+                                 else None, list(MONITORED),
+                                 logs["driver_plan_element"][:, 0]
+                                 if "driver_plan_element" in logs else None)
     return metrics
 
 

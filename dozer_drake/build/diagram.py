@@ -34,6 +34,7 @@ LOGGED_OUTPUTS = {
     "edge_generalized_force": (MACHINE, "true_edge_generalized_force"),
     "fault": (CONTROLLER, "fault"),
     "driver_command": (MACHINE, "true_spool_command"),
+    "driver_plan_element": (MACHINE, "true_plan_element"),
 }
 CONTROLLER_LOGGED_OUTPUTS = {
     "test_law": {"joint_reference": (CONTROLLER, "joint_reference")},

@@ -173,6 +173,8 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
       true_edge_generalized_force: that force as generalized forces (N or N m per velocity).
       true_supply_pressure: the supply pressure at the valve (Pa).
       true_spool_command: the valve driver's command to the pilot stage (normalised).
+      true_plan_element: which element of the newest valid plan the valve driver plays
+        (`ValveDriver`'s plan_element: -1 none, 0 a message every sample).
       true_cut_depth: the edge's depth below the original ground (m); only with soil.enabled.
     """
     check_physics(scenario)
@@ -273,7 +275,8 @@ def build_machine(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram
                  "edge_force" if scenario.soil.enabled else "y0"),
              "edge_generalized_force": edge_force.GetOutputPort("generalized_force"),
              "supply_pressure": hydraulics.GetOutputPort("supply_pressure"),
-             "spool_command": driver.GetOutputPort("spool_command")}
+             "spool_command": driver.GetOutputPort("spool_command"),
+             "plan_element": driver.GetOutputPort("plan_element")}
     if scenario.soil.enabled:
         truth["cut_depth"] = edge_load.GetOutputPort("cut_depth")
     for name, port in truth.items():

@@ -75,14 +75,16 @@ class ValveDriver(LeafSystem):
       - an invalid message (out of range, non-finite, or its checksum wrong: garbled on the
         way) is ignored: the driver goes on with the plan it holds (latched at the
         controller's sample times, in discrete state);
-      - watchdog: when no valid message has arrived for settings.watchdog_periods sample times
-        (a controller or a link that has stopped), or when the element it plays began that
-        long ago (a plan run out, or a message older than its plan), the command ramps
-        linearly to centre over settings.ramp_s and stays there until a fresh message
-        arrives. A message arrives, on the driver's clock, at its stamp or at the driver's
-        latest sample time before it was seen, whichever is later: so in one process, and
-        over a bus faster than a sample time, a message every sample is the stamp's age, and
-        the watchdog's timing is that of the stamp alone;
+      - watchdog (settings.watchdog_from "arrival", the default): when no valid message has
+        arrived for settings.watchdog_periods sample times (a controller or a link that has
+        stopped), or when the element it plays began that long ago (a plan run out, or a
+        message older than its plan), the command ramps linearly to centre over
+        settings.ramp_s and stays there until a fresh message arrives. A message arrives, on
+        the driver's clock, at its stamp or at the driver's latest sample time before it was
+        seen, whichever is later: so in one process, and over a bus faster than a sample
+        time, a message every sample is the stamp's age, and the watchdog's timing is that of
+        the stamp alone. With watchdog_from "plan", only the element's start counts: the
+        newest plan plays to its end and its last element for the watchdog time;
       - in the first settings.startup_s of the driver's time: centre;
       - outside the band: if the edge is more than settings.band_m (world elevation at the
         body's pitch) from where theta1_ref would put it, a command that moves it further
@@ -100,6 +102,8 @@ class ValveDriver(LeafSystem):
       body_pose: the machine's own [x (m), z (m), pitch (rad)].
     Output ports:
       spool_command: the command for the valve's pilot stage (normalised).
+      plan_element: the index of the plan element it plays (0: the newest message's first, as
+        with a message every sample; more: a message lost, late or refused), -1 with none.
     Discrete state: the newest valid message [plan (n), sequence, sent time (s), theta1_ref
       (rad)] (sequence 0: none yet); the clock [LATCH_S, SEEN, ARRIVED_S].
     """
@@ -110,6 +114,7 @@ class ValveDriver(LeafSystem):
         self._n, self._ts = plan_size, sample_time_s
         self._watchdog_s = settings.watchdog_periods * sample_time_s
         self._ramp_s = settings.ramp_s
+        self._from_plan = settings.watchdog_from == "plan"
         self._startup_s = settings.startup_s
         self._band_m = settings.band_m
         self._arm = machine.arm
@@ -133,6 +138,7 @@ class ValveDriver(LeafSystem):
         # per-step event would change the integrator's steps (and so every result).
         self.DeclarePeriodicDiscreteUpdateEvent(sample_time_s, 0.0, self._latch)
         self.DeclareVectorOutputPort("spool_command", 1, self._calc_spool_command)
+        self.DeclareVectorOutputPort("plan_element", 1, self._calc_plan_element)
 
     @property
     def watchdog_s(self) -> float:
@@ -200,18 +206,24 @@ class ValveDriver(LeafSystem):
             return False
         return u * self._turn_sign * (theta1 - theta1_ref) > 0.0
 
-    def _calc_spool_command(self, context, output: BasicVector):
+    def _play(self, context) -> tuple[float, int]:
+        """(the spool command, the index of the plan element it plays; -1: none)."""
         t = context.get_time()
         received = None if t < self._startup_s else self._received(context)
         if received is None:
-            output.SetAtIndex(0, 0.0)
-            return
+            return 0.0, -1
         plan, stamp, theta1_ref, latch_s, arrived_s = received
         index = min(plan_index(latch_s, stamp[SENT_S], self._ts), self._n - 1)
         # The element's own start: element 0's is the stamp (index * Ts = 0.0 adds nothing).
         began_s = stamp[SENT_S] + index * self._ts
-        u = plan[index] * watchdog_gain(max(t - arrived_s, t - began_s), self._watchdog_s,
-                                        self._ramp_s)
+        age_s = t - began_s if self._from_plan else max(t - arrived_s, t - began_s)
+        u = plan[index] * watchdog_gain(age_s, self._watchdog_s, self._ramp_s)
         if u != 0.0 and self._away_from_band(context, u, theta1_ref):
             u = 0.0
-        output.SetAtIndex(0, u)
+        return u, index
+
+    def _calc_spool_command(self, context, output: BasicVector):
+        output.SetAtIndex(0, self._play(context)[0])
+
+    def _calc_plan_element(self, context, output: BasicVector):
+        output.SetAtIndex(0, float(self._play(context)[1]))
