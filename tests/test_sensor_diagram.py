@@ -54,8 +54,9 @@ def _upstream(diagram, path: str, port: str) -> str:
         source_system, j = source_system.get_output_port_locator(j)
         found.append(source_system.get_name())
     # The controller's input monitors and its fault supervisor pass their signal through
-    # (systems.input_monitor): followed to what feeds them.
-    through = {"fault_supervisor": "command"}
+    # (systems.input_monitor), and the command plan its command as its first element
+    # (systems.command_stamp.CommandPlan): followed to what feeds them.
+    through = {"fault_supervisor": "command", "command_plan": "command"}
     leaf = found[-1]
     if leaf.startswith("monitor_") or leaf in through:
         return _upstream(diagram, "/".join(found), through.get(leaf, "value"))
@@ -127,7 +128,7 @@ def test_compensated_delays_are_wired_through_the_compensator_and_the_dead_time(
         # own model of it, fed the same.
         "machine/valve.command": "machine/valve_dead_time",
         "machine/valve_dead_time.u": "machine/valve_driver",
-        "machine/valve_driver.command": "controller/nmpc",
+        "machine/valve_driver.command_plan": "controller/nmpc",
         "controller/spool_predictor.command": "controller/valve_dead_time_model",
         "controller/valve_dead_time_model.u": "controller/nmpc",
         "controller/measured_state.u2": "controller/spool_echo",
