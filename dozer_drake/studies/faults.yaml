@@ -4,7 +4,8 @@
 # fault_outcome names what happened (analysis.faults.fault_outcome), fault_kinds what the
 # controller flagged, fault_safe_s how long it held the valve centred, fault_resume_s how long
 # after the fault cleared the world error last left 2 mm, fault_driver_centred_s when the
-# machine's valve driver centred a command the controller still sent.
+# machine's valve driver centred a command the controller still sent, fault_driver_plan_s when
+# it first played a plan element past the first (a command message lost, late or refused).
 #   dozer-drake sweep faults --out out/faults
 # Deadline off: a rerun is bit for bit the same on a loaded machine.
 name: faults
@@ -34,6 +35,9 @@ variants:
                                            delay_s: 0.12}]"}
   command_corrupt: {faults: "[!MessageCorrupt {channel: valve_command, start_s: 3.0,
                                                end_s: 3.2}]"}
+  # Garbled inside [-1, 1]: no range check sees it, the message's checksum does.
+  command_corrupt_in_range: {faults: "[!MessageCorrupt {channel: valve_command, start_s: 3.0,
+                                                        end_s: 3.2, value: 0.9}]"}
   solver_failure: {faults: "[!SolverFailure {start_s: 3.0, end_s: 3.5}]"}
   controller_killed: {faults: "[!ProcessKill {process: controller, at_s: 3.0}]"}
   machine_killed: {faults: "[!ProcessKill {process: machine, at_s: 3.0}]"}
