@@ -176,6 +176,9 @@ def test_a_checksum_catches_any_changed_value_of_the_message():
     assert not valid_command(plan, [9.0, 0.36], reference, checksum)
     assert not valid_command(plan, [9.0, 0.32], [0.02, -0.2], checksum)
     assert math.isnan(command_checksum(plan, reference, math.nan, 0.32))
+    # A sign bit flipped on a zero: equal as numbers, not as bytes.
+    assert command_checksum([0.0], reference, 9, 0.32) != command_checksum([-0.0], reference,
+                                                                           9, 0.32)
 
 
 def test_the_watchdog_centres_a_plan_as_it_centred_a_command():

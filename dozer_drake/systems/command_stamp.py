@@ -32,9 +32,12 @@ def command_checksum(plan, reference, sequence: float, time_s: float) -> float:
     cannot be an integer (a garbled sequence or time) gives NaN, which matches nothing."""
     if not (math.isfinite(sequence) and math.isfinite(time_s)):
         return math.nan
-    head = struct.pack("<qq", int(sequence), to_utime(time_s))
-    body = np.asarray(plan, "<f8").tobytes() + np.asarray(reference, "<f8").tobytes()
-    return float(zlib.crc32(body, zlib.crc32(head)))
+    # One struct.pack of Python floats: this runs on every derivative evaluation (the stamp's
+    # output and the driver's check), where numpy's tobytes costs several times as much. (Not
+    # memoised: a cache keyed on the values would take -0.0 for 0.0, whose bytes differ.)
+    values = [*plan, *reference]
+    payload = struct.pack(f"<qq{len(values)}d", int(sequence), to_utime(time_s), *values)
+    return float(zlib.crc32(payload))
 
 
 def command_message(plan, sequence: float, time_s: float,
@@ -113,7 +116,8 @@ class CommandStamp(LeafSystem):
             self._reference.Eval(context))
 
     def _calc_checksum(self, context, output: BasicVector):
-        sequence, time_s = context.get_discrete_state(self._stamp).get_value()
+        sequence, time_s = context.get_discrete_state(self._stamp).get_value().tolist()
         output.SetAtIndex(0, command_checksum(
-            self._plan.Eval(context),
-            context.get_discrete_state(self._held_reference).get_value(), sequence, time_s))
+            self._plan.Eval(context).tolist(),
+            context.get_discrete_state(self._held_reference).get_value().tolist(), sequence,
+            time_s))

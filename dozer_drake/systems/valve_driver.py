@@ -151,10 +151,10 @@ class ValveDriver(LeafSystem):
         # evaluation, where numpy scalar arithmetic costs more than the logic.
         plan = self._plan.Eval(context).tolist()
         stamp = self._stamp.Eval(context).tolist()
-        reference = self._reference.Eval(context)
+        reference = self._reference.Eval(context).tolist()
         if not valid_command(plan, stamp, reference, self._checksum.Eval(context).item(0)):
             return None
-        return plan, stamp, reference.item(0)
+        return plan, stamp, reference[0]
 
     @staticmethod
     def _arrived_s(message, clock) -> float:
