@@ -22,7 +22,6 @@ from dozer_drake.parameters import MachineParams, ValveDriverSettings
 from dozer_drake.scenario import Scenario
 from dozer_drake.systems.command_stamp import (
     MESSAGE_PORTS,
-    CommandPlan,
     CommandStamp,
     command_checksum,
     command_message,
@@ -60,11 +59,12 @@ def _link(faults: list, t_end: float = 1.0):
     hold = builder.AddSystem(ZeroOrderHold(TS, N))
     builder.Connect(source.get_output_port(), hold.get_input_port())
     stamp = builder.AddSystem(CommandStamp(TS, N))
-    builder.Connect(hold.get_output_port(), stamp.GetInputPort("plan"))
-    no_reference = builder.AddSystem(ConstantVectorSource([math.nan, 0.0]))
-    builder.Connect(no_reference.get_output_port(), stamp.GetInputPort("reference"))
-    received = add_command_faults(builder, scenario, hold.get_output_port(),
-                                  *(stamp.GetOutputPort(name) for name in MESSAGE_PORTS[1:]))
+    builder.Connect(hold.get_output_port(), stamp.GetInputPort("planned"))
+    for name, value in (("fault", np.zeros(4)), ("reference", [math.nan, 0.0])):
+        builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(),
+                        stamp.GetInputPort(name))
+    received = add_command_faults(builder, scenario,
+                                  *(stamp.GetOutputPort(name) for name in MESSAGE_PORTS))
     driver = builder.AddSystem(ValveDriver(SETTINGS, MACHINE, TS, N))
     for name, port in zip(MESSAGE_PORTS, received, strict=True):
         builder.Connect(port, driver.GetInputPort(name))
@@ -168,8 +168,8 @@ def test_a_checksum_catches_any_changed_value_of_the_message():
     checksum = good["command_checksum"][0]
     assert valid_command(plan, [9.0, 0.32], reference, checksum)
     # CRC-32 of the bytes the docstring names, by hand.
-    payload = (np.array([9, 320000], "<i8").tobytes() + np.array(plan, "<f8").tobytes()
-               + np.array(reference, "<f8").tobytes())
+    payload = (np.array([9, 320000], "<i8").tobytes() + np.array(reference, "<f8").tobytes()
+               + np.array(plan, "<f8").tobytes())
     assert checksum == zlib.crc32(payload)
     assert not valid_command([0.25, -0.5, 0.126], [9.0, 0.32], reference, checksum)
     assert not valid_command(plan, [10.0, 0.32], reference, checksum)
@@ -216,16 +216,24 @@ def test_a_message_older_than_its_plan_is_centred_though_messages_arrive():
     assert _output(driver, context, 0.33) == 0.0  # element 4 began at 0.16: 0.17 s ago
 
 
-def test_in_the_safe_state_the_plan_past_its_first_command_is_centre():
-    system = CommandPlan(3)
+def test_in_the_safe_state_the_plan_is_centre_and_its_checksum_that_of_centre():
+    system = CommandStamp(TS, 3)
     context = system.CreateDefaultContext()
-    system.GetInputPort("command").FixValue(context, [0.4])
     system.GetInputPort("planned").FixValue(context, [0.4, 0.5, 0.6])
+    system.GetInputPort("reference").FixValue(context, [0.01, -0.2])
     system.GetInputPort("fault").FixValue(context, [0.0, -1.0, 0.0, 0.0])
-    np.testing.assert_array_equal(system.GetOutputPort("plan").Eval(context), [0.4, 0.5, 0.6])
-    system.GetInputPort("command").FixValue(context, [0.0])  # the supervisor's centre
-    system.GetInputPort("fault").FixValue(context, [2.0, 0.0, 1.0, 0.0])
-    np.testing.assert_array_equal(system.GetOutputPort("plan").Eval(context), [0.0, 0.0, 0.0])
+    context.SetTime(0.12)
+    context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context))  # sample 1
+    plan, checksum = system.GetOutputPort("command_plan"), system.GetOutputPort(
+        "command_checksum")
+    np.testing.assert_array_equal(plan.Eval(context), [0.4, 0.5, 0.6])
+    np.testing.assert_array_equal(system.GetOutputPort("command_stamp").Eval(context),
+                                  [1.0, 0.12])
+    assert checksum.Eval(context)[0] == command_checksum([0.4, 0.5, 0.6], [0.01, -0.2], 1,
+                                                         0.12)
+    system.GetInputPort("fault").FixValue(context, [2.0, 0.0, 1.0, 0.0])  # the safe state
+    np.testing.assert_array_equal(plan.Eval(context), [0.0, 0.0, 0.0])
+    assert checksum.Eval(context)[0] == command_checksum([0.0] * 3, [0.01, -0.2], 1, 0.12)
 
 
 def test_a_bit_flipped_on_the_wire_is_refused_by_the_driver():

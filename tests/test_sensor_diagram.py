@@ -54,9 +54,9 @@ def _upstream(diagram, path: str, port: str) -> str:
         source_system, j = source_system.get_output_port_locator(j)
         found.append(source_system.get_name())
     # The controller's input monitors and its fault supervisor pass their signal through
-    # (systems.input_monitor), and the command plan its command as its first element
-    # (systems.command_stamp.CommandPlan): followed to what feeds them.
-    through = {"fault_supervisor": "command", "command_plan": "command"}
+    # (systems.input_monitor), and the command message its plan (systems.command_stamp
+    # .CommandStamp): followed to what feeds them.
+    through = {"fault_supervisor": "command", "command_stamp": "planned"}
     leaf = found[-1]
     if leaf.startswith("monitor_") or leaf in through:
         return _upstream(diagram, "/".join(found), through.get(leaf, "value"))

@@ -33,7 +33,7 @@ from dozer_drake.build.scenario_physics import (
 from dozer_drake.model import physics
 from dozer_drake.parameters import SensorParams
 from dozer_drake.scenario import Scenario, TestLaw
-from dozer_drake.systems.command_stamp import CommandPlan, CommandStamp
+from dozer_drake.systems.command_stamp import MESSAGE_PORTS, CommandStamp
 from dozer_drake.systems.delay_compensator import DelayCompensator
 from dozer_drake.systems.input_monitor import FaultSupervisor, InputMonitor
 from dozer_drake.systems.load_observer import LoadObserver
@@ -153,8 +153,8 @@ def build_controller(scenario: Scenario) -> Diagram:
       valve_command: the valve command u in [-1, 1] (held between the NMPC's samples).
       The command message (`systems.command_stamp.MESSAGE_PORTS`, the machine's inputs):
       command_plan: the plan from the latest sample on (`build.scenario_physics.
-        command_plan_length`: the NMPC's Nc, centre past the first in the safe state
-        (`CommandPlan`); the test law's command alone), its first the valve_command.
+        command_plan_length`: the NMPC's Nc, all centre in the safe state; the test law's
+        command alone), its first the valve_command.
       command_stamp: [sequence, time (s)] of the latest sample (`CommandStamp`).
       command_reference: [theta1_ref (rad), desired edge elevation (m) (NMPC) or
         theta1_ref_dot (rad/s) (test law)] at the latest sample, for the valve driver's band.
@@ -191,8 +191,8 @@ def build_controller(scenario: Scenario) -> Diagram:
         builder.Connect(pd.GetOutputPort("command"), supervisor.GetInputPort("command"))
         builder.ExportOutput(supervisor.GetOutputPort("command"), "valve_command")
         builder.ExportOutput(reference.get_output_port(), "joint_reference")
-        _add_command_stamp(builder, scenario, supervisor.GetOutputPort("command"),
-                           reference.get_output_port())
+        _add_command_stamp(builder, scenario, pd.GetOutputPort("command"),
+                           supervisor.GetOutputPort("fault"), reference.get_output_port())
     builder.ExportOutput(supervisor.GetOutputPort("fault"), "fault")
     inputs.export()
     controller = builder.Build()
@@ -318,29 +318,26 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
                             consumer.GetInputPort("tau_ext"))
         builder.ExportOutput(observer.GetOutputPort("tau_ext"), "tau_ext_estimate")
     builder.ExportOutput(command, "valve_command")
-    plan = builder.AddNamedSystem("command_plan", CommandPlan(settings.problem.control_horizon))
-    builder.Connect(command, plan.GetInputPort("command"))
-    builder.Connect(nmpc.GetOutputPort("planned_commands"), plan.GetInputPort("planned"))
-    builder.Connect(supervisor.GetOutputPort("fault"), plan.GetInputPort("fault"))
-    _add_command_stamp(builder, scenario, plan.GetOutputPort("plan"),
-                       previewer.GetOutputPort("reference_now"))
+    _add_command_stamp(builder, scenario, nmpc.GetOutputPort("planned_commands"),
+                       supervisor.GetOutputPort("fault"), previewer.GetOutputPort("reference_now"))
     builder.ExportOutput(nmpc.GetOutputPort("solve_record"), "solve_record")
     for name in ("reference_now", "preview", "horizon_end_pose"):
         builder.ExportOutput(previewer.GetOutputPort(name), name)
     builder.ExportOutput(state.get_output_port(), "measured_state")
 
 
-def _add_command_stamp(builder: DiagramBuilder, scenario: Scenario, plan: OutputPort,
-                       reference: OutputPort) -> None:
+def _add_command_stamp(builder: DiagramBuilder, scenario: Scenario, planned: OutputPort,
+                       fault: OutputPort, reference: OutputPort) -> None:
     """The command message to the machine's valve driver (`systems.command_stamp.
-    MESSAGE_PORTS`): the plan, and from "command_stamp" (`CommandStamp`) its sequence number
-    and time, the reference tracked then and the checksum of it all."""
+    MESSAGE_PORTS`, from "command_stamp", `CommandStamp`): the controller's planned commands
+    (centre in the fault supervisor's safe state, as its command), their sequence number and
+    time, the reference tracked then and the checksum of it all."""
     stamp = builder.AddNamedSystem("command_stamp", CommandStamp(
         scenario.nmpc.timing.sample_time_s, command_plan_length(scenario)))
-    builder.Connect(plan, stamp.GetInputPort("plan"))
+    builder.Connect(planned, stamp.GetInputPort("planned"))
+    builder.Connect(fault, stamp.GetInputPort("fault"))
     builder.Connect(reference, stamp.GetInputPort("reference"))
-    builder.ExportOutput(plan, "command_plan")
-    for name in ("command_stamp", "command_reference", "command_checksum"):
+    for name in MESSAGE_PORTS:
         builder.ExportOutput(stamp.GetOutputPort(name), name)
 
 

@@ -117,11 +117,12 @@ def connect_command_replay(builder: DiagramBuilder, machine: Diagram, times: np.
     plan = builder.AddSystem(MatrixGain(np.ones((size, 1))))
     builder.Connect(hold.get_output_port(), plan.get_input_port())
     stamp = builder.AddSystem(CommandStamp(period, size))
-    builder.Connect(plan.get_output_port(), stamp.GetInputPort("plan"))
+    builder.Connect(plan.get_output_port(), stamp.GetInputPort("planned"))
+    no_fault = builder.AddSystem(ConstantVectorSource(np.zeros(4)))
+    builder.Connect(no_fault.get_output_port(), stamp.GetInputPort("fault"))
     no_reference = builder.AddSystem(ConstantVectorSource([np.nan, 0.0]))
     builder.Connect(no_reference.get_output_port(), stamp.GetInputPort("reference"))
-    builder.Connect(plan.get_output_port(), machine.GetInputPort("command_plan"))
-    for name in ("command_stamp", "command_reference", "command_checksum"):
+    for name in MESSAGE_PORTS:
         builder.Connect(stamp.GetOutputPort(name), machine.GetInputPort(name))
     return hold
 

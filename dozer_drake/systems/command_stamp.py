@@ -1,6 +1,6 @@
-"""What the controller sends with each valve command: the plan of commands from its sample on
-(`CommandPlan`), a sequence number and the time of that sample, the reference it tracked, and a
-checksum over all of it (`CommandStamp`, `command_checksum`); ISO 19014-4's remedies for lost,
+"""What the controller sends with each valve command (`CommandStamp`): the plan of commands from
+its sample on, a sequence number and the time of that sample, the reference it tracked, and a
+checksum over all of it (`command_checksum`); ISO 19014-4's remedies for lost,
 repeated, late and garbled messages are a sequence counter, a time stamp and a CRC."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import struct
 import zlib
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dozer_drake.bus.codec import to_utime
 
@@ -28,16 +29,27 @@ def command_checksum(plan, reference, sequence: float, time_s: float) -> float:
     """CRC-32 (zlib.crc32: the IEEE 802.3 polynomial) of a command message's payload, as a
     float (exact: it is an unsigned 32-bit integer). The payload's bytes: the sequence and the
     time in integer microseconds (as LCM carries them, `bus.codec.to_utime`), each a
-    little-endian int64, then the plan and the reference as little-endian float64. A value that
-    cannot be an integer (a garbled sequence or time) gives NaN, which matches nothing."""
+    little-endian int64, then the reference and the plan as little-endian float64. A value
+    that cannot be an integer (a garbled sequence or time) gives NaN, which matches nothing."""
+    return plan_checksum(plan, header_checksum(reference, sequence, time_s))
+
+
+def header_checksum(reference, sequence: float, time_s: float) -> float:
+    """The CRC-32 of the payload up to the plan (`command_checksum`), which the plan's bytes
+    continue: what a message holds from one sample to the next. NaN for a garbled stamp."""
     if not (math.isfinite(sequence) and math.isfinite(time_s)):
         return math.nan
-    # One struct.pack of Python floats: this runs on every derivative evaluation (the stamp's
-    # output and the driver's check), where numpy's tobytes costs several times as much. (Not
-    # memoised: a cache keyed on the values would take -0.0 for 0.0, whose bytes differ.)
-    values = [*plan, *reference]
-    payload = struct.pack(f"<qq{len(values)}d", int(sequence), to_utime(time_s), *values)
-    return float(zlib.crc32(payload))
+    # One struct.pack of Python floats: numpy's tobytes costs several times as much, on every
+    # derivative evaluation.
+    return float(zlib.crc32(struct.pack("<qq2d", int(sequence), to_utime(time_s),
+                                        *reference)))
+
+
+def plan_checksum(plan, header: float) -> float:
+    """`command_checksum` from the header's (`header_checksum`) and the plan."""
+    if math.isnan(header):
+        return math.nan
+    return float(zlib.crc32(struct.pack(f"<{len(plan)}d", *plan), int(header)))
 
 
 def command_message(plan, sequence: float, time_s: float,
@@ -51,61 +63,50 @@ def command_message(plan, sequence: float, time_s: float,
             "command_checksum": [command_checksum(plan, reference, sequence, time_s)]}
 
 
-class CommandPlan(LeafSystem):
-    """The plan a command message carries: the command sent now, then the controller's planned
-    commands for the next samples, or centre for all of them in the safe state.
-
-    Input ports:
-      command: the command sent now (the fault supervisor's: centre in the safe state).
-      planned: the controller's commands for its latest sample and the next ones (size n;
-        the first is the one it holds now, `NmpcController`'s planned_commands).
-      fault: the fault supervisor's [code, input, safe, fallbacks] (only safe is read).
-    Output ports:
-      plan: [command, planned[1], ..., planned[n-1]], or [command, 0, ..., 0] when safe.
-    """
-
-    def __init__(self, size: int):
-        super().__init__()
-        self._command = self.DeclareVectorInputPort("command", 1)
-        self._planned = self.DeclareVectorInputPort("planned", size)
-        self._fault = self.DeclareVectorInputPort("fault", 4)
-        self.DeclareVectorOutputPort("plan", size, self._calc_plan)
-
-    def _calc_plan(self, context, output: BasicVector):
-        plan = self._planned.Eval(context).copy()
-        if self._fault.Eval(context)[SAFE] > 0:
-            plan[:] = 0.0
-        plan[0] = self._command.Eval(context)[0]
-        output.SetFromVector(plan)
-
-
 class CommandStamp(LeafSystem):
-    """Counts and stamps the controller's commands, one per sample time Ts (the NMPC's update
-    times, so that stamp and command change at the same instants), and checksums each message.
+    """The command message the controller sends (`MESSAGE_PORTS`), one per sample time Ts (the
+    NMPC's update times, so that stamp and command change at the same instants): the plan
+    (centre throughout in the safe state), counted and stamped, with the reference tracked and
+    a checksum over all of it. One system, so that the valve driver's read of the message on
+    every derivative evaluation costs one calculation of the plan.
 
     Input ports:
-      plan: the plan the message carries (size plan_size; `CommandPlan`, or the command alone).
+      planned: the controller's commands for its latest sample and the next ones (size
+        plan_size; the first is the one it holds now: `NmpcController`'s planned_commands, or
+        the test law's command alone).
+      fault: the fault supervisor's [code, input, safe, fallbacks] (only safe is read: its
+        command is centre then, `systems.input_monitor.FaultSupervisor`).
       reference: [theta1_ref (rad), a second reference value] the controller tracks now (the
         previewer's reference_now, or the test law's joint reference).
     Output ports:
+      command_plan: planned, or all centre in the safe state (its first is the supervisor's
+        command: planned[0] passed, or centre).
       command_stamp: [sequence, sent time (s)]: sample k (t_k = (k - 1) Ts) gives [k, t_k].
       command_reference: the reference sampled at t_k.
       command_checksum: `command_checksum` of the plan as it is now, the stamp and the
-        reference (computed from the plan input, not held: the command itself is held by the
-        controller, and a command released between samples changes the message it is in).
+        reference (computed, not held: the plan is held by the controller, and a command
+        released between samples changes the message it is in).
     Discrete state: [sequence, sent time, reference (2)], all zero before the first sample
       (sequence 0: no command yet).
     """
 
     def __init__(self, sample_time_s: float, plan_size: int = 1):
         super().__init__()
-        self._plan = self.DeclareVectorInputPort("plan", plan_size)
+        self._planned = self.DeclareVectorInputPort("planned", plan_size)
+        self._fault = self.DeclareVectorInputPort("fault", 4)
         self._reference = self.DeclareVectorInputPort("reference", 2)
         self._stamp = self.DeclareDiscreteState(2)
         self._held_reference = self.DeclareDiscreteState(2)
         self.DeclarePeriodicDiscreteUpdateEvent(sample_time_s, 0.0, self._update)
+        self._plan = self.DeclareVectorOutputPort("command_plan", plan_size, self._calc_plan)
         self.DeclareStateOutputPort("command_stamp", self._stamp)
         self.DeclareStateOutputPort("command_reference", self._held_reference)
+        # The checksum of the stamp and the reference, which change only at the samples:
+        # cached on the state, so that each evaluation adds only the plan's bytes.
+        self._header = self.DeclareCacheEntry(
+            "header_checksum", ValueProducer(allocate=lambda: AbstractValue.Make(0.0),
+                                             calc=self._calc_header),
+            prerequisites_of_calc={self.xd_ticket()})
         self.DeclareVectorOutputPort("command_checksum", 1, self._calc_checksum)
 
     def _update(self, context, discrete_state):
@@ -115,9 +116,18 @@ class CommandStamp(LeafSystem):
         discrete_state.get_mutable_vector(self._held_reference).SetFromVector(
             self._reference.Eval(context))
 
-    def _calc_checksum(self, context, output: BasicVector):
+    def _calc_plan(self, context, output: BasicVector):
+        if self._fault.Eval(context).item(SAFE) > 0:
+            output.SetFromVector(np.zeros(output.size()))
+        else:
+            output.SetFromVector(self._planned.Eval(context))
+
+    def _calc_header(self, context, value: AbstractValue):
         sequence, time_s = context.get_discrete_state(self._stamp).get_value().tolist()
-        output.SetAtIndex(0, command_checksum(
-            self._plan.Eval(context).tolist(),
+        value.set_value(header_checksum(
             context.get_discrete_state(self._held_reference).get_value().tolist(), sequence,
             time_s))
+
+    def _calc_checksum(self, context, output: BasicVector):
+        output.SetAtIndex(0, plan_checksum(self._plan.Eval(context).tolist(),
+                                           self._header.Eval(context)))

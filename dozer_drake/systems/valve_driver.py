@@ -11,11 +11,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from dozer_drake.model import kinematics, physics
 from dozer_drake.parameters import MachineParams, ValveDriverSettings
-from dozer_drake.systems.command_stamp import command_checksum
+from dozer_drake.systems.command_stamp import header_checksum, plan_checksum
 
 SEQUENCE, SENT_S = 0, 1
 """The fields of a command's stamp [sequence, sent time (s)]."""
@@ -37,14 +38,21 @@ def valid_command(plan, stamp, reference, checksum: float) -> bool:
     controller's range [-1, 1], a finite time stamp, a sequence number >= 1 (0 is the empty
     message a subscriber holds before any arrives), and its checksum that of its contents
     (`command_checksum`: a value garbled on the way, in range or not, fails it)."""
-    # math.isfinite per element, not np.all(np.isfinite(...)): called on every derivative
-    # evaluation, where numpy's reductions on a few elements cost more than the driver's logic.
-    if not all(math.isfinite(u) and abs(u) <= 1.0 for u in plan):
+    return _valid(plan, stamp, checksum,
+                  header_checksum(reference, stamp[SEQUENCE], stamp[SENT_S]))
+
+
+def _valid(plan, stamp, checksum: float, header: float) -> bool:
+    """`valid_command` given the checksum of the stamp and reference (`header_checksum`)."""
+    # Comparisons per element, not np.all(np.isfinite(...)): called on every derivative
+    # evaluation, where numpy's reductions on a few elements cost more than the driver's logic
+    # (a NaN fails every comparison).
+    if not all(-1.0 <= u <= 1.0 for u in plan):
         return False
-    if not (math.isfinite(stamp[SEQUENCE]) and math.isfinite(stamp[SENT_S])
-            and stamp[SEQUENCE] >= 1):
+    if not (stamp[SEQUENCE] >= 1 and math.isfinite(stamp[SEQUENCE])
+            and math.isfinite(stamp[SENT_S])):
         return False
-    return checksum == command_checksum(plan, reference, stamp[SEQUENCE], stamp[SENT_S])
+    return checksum == plan_checksum(plan, header)
 
 
 def plan_index(latch_s: float, sent_s: float, sample_time_s: float) -> int:
@@ -54,9 +62,10 @@ def plan_index(latch_s: float, sent_s: float, sample_time_s: float) -> int:
     return max(0, round((latch_s - sent_s) / sample_time_s))
 
 
-LATCH_S, SEEN, ARRIVED_S = 0, 1, 2
-"""The fields of the driver's clock state: [its latest sample time (s), the sequence of the
-latest valid message it saw there, when that message arrived (s)]."""
+LATCH_S, SEEN, ARRIVED_S, HELD = 0, 1, 2, 3
+"""The fields of the driver's state: its clock [its latest sample time (s), the sequence of the
+latest valid message it saw there, when that message arrived (s)], then (from HELD) the newest
+valid message."""
 
 
 class ValveDriver(LeafSystem):
@@ -104,8 +113,8 @@ class ValveDriver(LeafSystem):
       spool_command: the command for the valve's pilot stage (normalised).
       plan_element: the index of the plan element it plays (0: the newest message's first, as
         with a message every sample; more: a message lost, late or refused), -1 with none.
-    Discrete state: the newest valid message [plan (n), sequence, sent time (s), theta1_ref
-      (rad)] (sequence 0: none yet); the clock [LATCH_S, SEEN, ARRIVED_S].
+    Discrete state: the clock [LATCH_S, SEEN, ARRIVED_S], then the newest valid message
+      [plan (n), sequence, sent time (s), theta1_ref (rad)] (sequence 0: none yet).
     """
 
     def __init__(self, settings: ValveDriverSettings, machine: MachineParams,
@@ -132,11 +141,21 @@ class ValveDriver(LeafSystem):
         self._checksum = self.DeclareVectorInputPort("command_checksum", 1)
         self._joint = self.DeclareVectorInputPort("joint_state", 2)
         self._pose = self.DeclareVectorInputPort("body_pose", 3)
-        self._held = self.DeclareDiscreteState(plan_size + 3)
-        self._clock = self.DeclareDiscreteState(np.array([0.0, 0.0, -math.inf]))
+        # One group (one read per evaluation): the clock, then the newest valid message.
+        self._state = self.DeclareDiscreteState(
+            np.concatenate([[0.0, 0.0, -math.inf], np.zeros(plan_size + 3)]))
         # The latch samples at the controller's sample times, when commands change anyway: a
         # per-step event would change the integrator's steps (and so every result).
         self.DeclarePeriodicDiscreteUpdateEvent(sample_time_s, 0.0, self._latch)
+        # The stamp's and the reference's checksum, cached on those two inputs: they change
+        # with each message, the plan (and the time) on every evaluation.
+        self._header = self.DeclareCacheEntry(
+            "header_checksum", ValueProducer(
+                allocate=lambda: AbstractValue.Make(0.0),
+                calc=lambda context, value: value.set_value(header_checksum(
+                    self._reference.Eval(context).tolist(),
+                    *self._stamp.Eval(context).tolist()))),
+            prerequisites_of_calc={self._stamp.ticket(), self._reference.ticket()})
         self.DeclareVectorOutputPort("spool_command", 1, self._calc_spool_command)
         self.DeclareVectorOutputPort("plan_element", 1, self._calc_plan_element)
 
@@ -151,10 +170,10 @@ class ValveDriver(LeafSystem):
         # evaluation, where numpy scalar arithmetic costs more than the logic.
         plan = self._plan.Eval(context).tolist()
         stamp = self._stamp.Eval(context).tolist()
-        reference = self._reference.Eval(context).tolist()
-        if not valid_command(plan, stamp, reference, self._checksum.Eval(context).item(0)):
+        if not _valid(plan, stamp, self._checksum.Eval(context).item(0),
+                      self._header.Eval(context)):
             return None
-        return plan, stamp, reference[0]
+        return plan, stamp, self._reference.Eval(context).item(0)
 
     @staticmethod
     def _arrived_s(message, clock) -> float:
@@ -169,29 +188,28 @@ class ValveDriver(LeafSystem):
         the latest valid message arrived): the input's if valid and not older than the held
         one, else the held one; None if there is none."""
         message = self._input(context)
-        held = context.get_discrete_state(self._held).get_value()
-        clock = context.get_discrete_state(self._clock).get_value().tolist()
+        state = context.get_discrete_state(self._state).get_value().tolist()
+        clock, held = state[:HELD], state[HELD:]
         arrived_s = self._arrived_s(message, clock)
         if message is not None and message[1][SEQUENCE] >= held[self._n]:
             return (*message, clock[LATCH_S], arrived_s)
         if held[self._n] < 1:
             return None
-        return (held[:self._n].tolist(), held[self._n:self._n + 2].tolist(),
-                held.item(self._n + 2), clock[LATCH_S], arrived_s)
+        return (held[:self._n], held[self._n:self._n + 2], held[self._n + 2], clock[LATCH_S],
+                arrived_s)
 
     def _latch(self, context, discrete_state):
         message = self._input(context)
-        clock = context.get_discrete_state(self._clock).get_value().tolist()
+        state = context.get_discrete_state(self._state).get_value().tolist()
+        clock, held = state[:HELD], state[HELD:]
         seen, arrived_s = clock[SEEN], clock[ARRIVED_S]
         if message is not None:
             plan, stamp, theta1_ref = message
             seen, arrived_s = stamp[SEQUENCE], self._arrived_s(message, clock)
-            held = context.get_discrete_state(self._held).get_value()
             if stamp[SEQUENCE] > held[self._n]:
-                discrete_state.get_mutable_vector(self._held).SetFromVector(
-                    [*plan, *stamp, theta1_ref])
-        discrete_state.get_mutable_vector(self._clock).SetFromVector(
-            [context.get_time(), seen, arrived_s])
+                held = [*plan, *stamp, theta1_ref]
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            [context.get_time(), seen, arrived_s, *held])
 
     def _away_from_band(self, context, u: float, theta1_ref: float) -> bool:
         """Whether u moves the edge further out of the band around theta1_ref's edge."""

@@ -53,7 +53,7 @@ class valve_command_t(object):
         self.checksum = 0
         """
         CRC-32 (zlib's, the IEEE 802.3 polynomial) of sequence and utime (little-endian int64),
-        then plan and reference (little-endian float64): the valve driver refuses a message whose
+        then reference and plan (little-endian float64): the valve driver refuses a message whose
         checksum does not match (dozer_drake.systems.command_stamp.command_checksum).
         LCM Type: int64_t
         """
