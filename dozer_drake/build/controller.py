@@ -25,6 +25,7 @@ from dozer_drake.build.faults import MONITORED, input_range, solver_failure_wind
 from dozer_drake.build.lookup import find_system
 from dozer_drake.build.scenario_physics import (
     check_physics,
+    command_plan_length,
     controller_params,
     desired_elevation,
     original_ground,
@@ -33,7 +34,7 @@ from dozer_drake.model import physics
 from dozer_drake.parameters import SensorParams
 from dozer_drake.scenario import Scenario, TestLaw
 from dozer_drake.systems.body_rate_filter import BodyRateFilter
-from dozer_drake.systems.command_stamp import CommandStamp
+from dozer_drake.systems.command_stamp import MESSAGE_PORTS, CommandStamp
 from dozer_drake.systems.delay_compensator import DelayCompensator
 from dozer_drake.systems.flow_gain_observer import FlowGainObserver
 from dozer_drake.systems.input_monitor import FaultSupervisor, InputMonitor
@@ -165,9 +166,14 @@ def build_controller(scenario: Scenario) -> Diagram:
         (`Sensing.reads_acceleration`).
     Output ports:
       valve_command: the valve command u in [-1, 1] (held between the NMPC's samples).
+      The command message (`systems.command_stamp.MESSAGE_PORTS`, the machine's inputs):
+      command_plan: the plan from the latest sample on (`build.scenario_physics.
+        command_plan_length`: the NMPC's Nc, all centre in the safe state; the test law's
+        command alone), its first the valve_command.
       command_stamp: [sequence, time (s)] of the latest sample (`CommandStamp`).
       command_reference: [theta1_ref (rad), desired edge elevation (m) (NMPC) or
         theta1_ref_dot (rad/s) (test law)] at the latest sample, for the valve driver's band.
+      command_checksum: the message's CRC-32 (`systems.command_stamp.command_checksum`).
       NMPC: solve_record (the latest `SolveRecord` as a vector); reference_now, preview,
         horizon_end_pose (the previewer's, see ReferencePreviewer); measured_state: the
         state [theta1, theta1_dot, p_a, p_b, x_v, x_v_dot] before any delay compensation;
@@ -202,7 +208,8 @@ def build_controller(scenario: Scenario) -> Diagram:
         builder.Connect(pd.GetOutputPort("command"), supervisor.GetInputPort("command"))
         builder.ExportOutput(supervisor.GetOutputPort("command"), "valve_command")
         builder.ExportOutput(reference.get_output_port(), "joint_reference")
-        _add_command_stamp(builder, scenario, reference.get_output_port())
+        _add_command_stamp(builder, scenario, pd.GetOutputPort("command"),
+                           supervisor.GetOutputPort("fault"), reference.get_output_port())
     builder.ExportOutput(supervisor.GetOutputPort("fault"), "fault")
     inputs.export()
     controller = builder.Build()
@@ -351,7 +358,8 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
             builder.Connect(gain.GetOutputPort("flow_gain"), consumer.GetInputPort("flow_gain"))
         builder.ExportOutput(gain.GetOutputPort("flow_gain"), "flow_gain_estimate")
     builder.ExportOutput(command, "valve_command")
-    _add_command_stamp(builder, scenario, previewer.GetOutputPort("reference_now"))
+    _add_command_stamp(builder, scenario, nmpc.GetOutputPort("planned_commands"),
+                       supervisor.GetOutputPort("fault"), previewer.GetOutputPort("reference_now"))
     builder.ExportOutput(nmpc.GetOutputPort("solve_record"), "solve_record")
     for name in ("reference_now", "preview", "horizon_end_pose"):
         builder.ExportOutput(previewer.GetOutputPort(name), name)
@@ -364,8 +372,8 @@ def _add_coasting(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
     estimator for fault_handling.coast_s): the joint, the pressures and a sensed spool on
     the NMPC's own model from the state it read at the last sample under the command sent
     ("state_coaster", split by "coasted_state"); the body pose on the body's velocity
-    ("body_pose_coaster"). Returns the model coaster (it reads tau_ext and body_pitch as
-    the NMPC does)."""
+    ("body_pose_coaster"). Returns the model coaster (it reads tau_ext, body_pitch and
+    flow_gain as the NMPC does)."""
     ts = scenario.nmpc.timing.sample_time_s
     coaster = builder.AddNamedSystem("state_coaster", ModelCoaster(nmpc.model, ts))
     builder.Connect(state, coaster.GetInputPort("state"))
@@ -382,15 +390,18 @@ def _add_coasting(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
     return coaster
 
 
-def _add_command_stamp(builder: DiagramBuilder, scenario: Scenario,
-                       reference: OutputPort) -> None:
-    """What goes with each valve command to the machine's valve driver
-    (`systems.command_stamp.CommandStamp`, "command_stamp"): its sequence number and time, and
-    the reference tracked then, exported as command_stamp and command_reference."""
+def _add_command_stamp(builder: DiagramBuilder, scenario: Scenario, planned: OutputPort,
+                       fault: OutputPort, reference: OutputPort) -> None:
+    """The command message to the machine's valve driver (`systems.command_stamp.
+    MESSAGE_PORTS`, from "command_stamp", `CommandStamp`): the controller's planned commands
+    (centre in the fault supervisor's safe state, as its command), their sequence number and
+    time, the reference tracked then and the checksum of it all."""
     stamp = builder.AddNamedSystem("command_stamp", CommandStamp(
-        scenario.nmpc.timing.sample_time_s))
-    builder.Connect(reference, stamp.get_input_port())
-    for name in ("command_stamp", "command_reference"):
+        scenario.nmpc.timing.sample_time_s, command_plan_length(scenario)))
+    builder.Connect(planned, stamp.GetInputPort("planned"))
+    builder.Connect(fault, stamp.GetInputPort("fault"))
+    builder.Connect(reference, stamp.GetInputPort("reference"))
+    for name in MESSAGE_PORTS:
         builder.ExportOutput(stamp.GetOutputPort(name), name)
 
 
