@@ -115,7 +115,7 @@ def test_the_supervisor_outputs_equal_a_fresh_computation_at_every_evaluation():
     expected = (times > invalid_from_s + 1e-9) & (latest_sample - invalid_from_s
                                                     >= coast_s - 1e-9)
     np.testing.assert_array_equal(safe, expected.astype(float))
-    onset = invalid_from_s + coast_s
+    onset = TS * math.ceil((invalid_from_s + coast_s) / TS - 1e-9)  # the sample it falls on
     assert np.any(np.isclose(times, onset, atol=1e-12) & (safe == 1.0))
     assert np.any((times < onset - 1e-9) & (times > onset - TS))  # checked just before, too
 
