@@ -263,8 +263,10 @@ def _check_safe_bounds(scenario, result, metrics):
 
 
 def test_a_sensor_dropout_coasts_then_centres_then_tracks_again():
+    # A coasting bound shorter than the dropout (the default outlasts it).
     scenario, result, metrics = _run(
-        "[!SensorDropout {sensor: joint, start_s: 0.5, end_s: 0.9}]")
+        "[!SensorDropout {sensor: joint, start_s: 0.5, end_s: 0.9}]",
+        **{"fault_handling.coast_s": 0.2})
     t, fault = result.logs["time"], result.logs["fault"]
     handling = scenario.fault_handling
     # The last message is of t = 0.49; the first check (every Ts) that finds it older than
@@ -333,7 +335,8 @@ def test_a_killed_controller_leaves_the_valve_driver_to_centre_the_spool_and_the
 
 
 def test_a_killed_machine_is_reported_as_the_lost_peer_within_two_sample_times():
-    scenario, result, metrics = _run("[!ProcessKill {process: machine, at_s: 0.5}]", 1.0)
+    # Long enough for the safe state (coast_s after the inputs went stale).
+    scenario, result, metrics = _run("[!ProcessKill {process: machine, at_s: 0.5}]", 1.5)
     t, fault = result.logs["time"], result.logs["fault"]
     lost = _first(t, fault[:, 0] == PEER_LOST) - 0.01  # the logged sample after the check
     assert 0.5 < lost <= 0.5 + 2 * TS

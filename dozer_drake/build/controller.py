@@ -25,6 +25,7 @@ from dozer_drake.build.faults import MONITORED, input_range, solver_failure_wind
 from dozer_drake.build.lookup import find_system
 from dozer_drake.build.scenario_physics import (
     check_physics,
+    command_plan_length,
     controller_params,
     desired_elevation,
     original_ground,
@@ -33,7 +34,7 @@ from dozer_drake.model import physics
 from dozer_drake.parameters import SensorParams
 from dozer_drake.scenario import Scenario, TestLaw
 from dozer_drake.systems.body_rate_filter import BodyRateFilter
-from dozer_drake.systems.command_stamp import CommandStamp
+from dozer_drake.systems.command_stamp import MESSAGE_PORTS, CommandStamp
 from dozer_drake.systems.delay_compensator import DelayCompensator
 from dozer_drake.systems.flow_gain_observer import FlowGainObserver
 from dozer_drake.systems.input_monitor import FaultSupervisor, InputMonitor
@@ -42,6 +43,7 @@ from dozer_drake.systems.measurement_filter import ComplementaryFilter
 from dozer_drake.systems.nmpc import NmpcController
 from dozer_drake.systems.previewer import ReferencePreviewer
 from dozer_drake.systems.sensors import STREAMS, SampledSensor
+from dozer_drake.systems.state_coaster import ModelCoaster, RateCoaster
 from dozer_drake.systems.terrain import TerrainPreviewer
 from dozer_drake.systems.test_law import JointPdValveLaw
 from dozer_drake.systems.valve import SpoolValve
@@ -61,14 +63,15 @@ class _Inputs:
     """The controller's signals by name: each a controller input port (`INPUTS`) until an inner
     system replaces it (the fused joint). `export` exports the inputs once every reader is
     known, each to all its readers: a `MONITORED` one through its InputMonitor
-    ("monitor_<name>"), whose stamp input is exported as "<name>_stamp" and whose status
-    goes to the FaultSupervisor."""
+    ("monitor_<name>"), whose stamp input is exported as "<name>_stamp", whose status
+    goes to the FaultSupervisor and whose "coasted" input reads what `coast` named for it."""
 
     def __init__(self, builder: DiagramBuilder, scenario: Scenario, supervisor: FaultSupervisor):
         self._builder = builder
         self._scenario, self._supervisor = scenario, supervisor
         self._inner: dict[str, OutputPort] = {}
         self._readers: dict[str, list[InputPort]] = {}
+        self._coasted: dict[str, OutputPort] = {}
 
     def connect(self, name: str, *sinks: InputPort) -> None:
         for sink in sinks:
@@ -77,8 +80,16 @@ class _Inputs:
             else:
                 self._readers.setdefault(name, []).append(sink)
 
+    def connect_read(self, name: str, sink: InputPort) -> None:
+        """The input as read (its monitor's output), even where an inner system replaced it."""
+        self._readers.setdefault(name, []).append(sink)
+
     def replace(self, name: str, port: OutputPort) -> None:
         self._inner[name] = port
+
+    def coast(self, name: str, port: OutputPort) -> None:
+        """What the input `name` coasts on while its monitor finds it invalid."""
+        self._coasted[name] = port
 
     def export(self) -> None:
         for name in INPUTS:
@@ -106,6 +117,8 @@ class _Inputs:
             rate_pair=(0, 1) if name == "joint" else None))
         self._builder.Connect(monitor.GetOutputPort("status"),
                               self._supervisor.GetInputPort(f"{name}_status"))
+        if name in self._coasted:
+            self._builder.Connect(self._coasted[name], monitor.GetInputPort("coasted"))
         return monitor
 
 
@@ -153,9 +166,14 @@ def build_controller(scenario: Scenario) -> Diagram:
         (`Sensing.reads_acceleration`).
     Output ports:
       valve_command: the valve command u in [-1, 1] (held between the NMPC's samples).
+      The command message (`systems.command_stamp.MESSAGE_PORTS`, the machine's inputs):
+      command_plan: the plan from the latest sample on (`build.scenario_physics.
+        command_plan_length`: the NMPC's Nc, all centre in the safe state; the test law's
+        command alone), its first the valve_command.
       command_stamp: [sequence, time (s)] of the latest sample (`CommandStamp`).
       command_reference: [theta1_ref (rad), desired edge elevation (m) (NMPC) or
         theta1_ref_dot (rad/s) (test law)] at the latest sample, for the valve driver's band.
+      command_checksum: the message's CRC-32 (`systems.command_stamp.command_checksum`).
       NMPC: solve_record (the latest `SolveRecord` as a vector); reference_now, preview,
         horizon_end_pose (the previewer's, see ReferencePreviewer); measured_state: the
         state [theta1, theta1_dot, p_a, p_b, x_v, x_v_dot] before any delay compensation;
@@ -190,7 +208,8 @@ def build_controller(scenario: Scenario) -> Diagram:
         builder.Connect(pd.GetOutputPort("command"), supervisor.GetInputPort("command"))
         builder.ExportOutput(supervisor.GetOutputPort("command"), "valve_command")
         builder.ExportOutput(reference.get_output_port(), "joint_reference")
-        _add_command_stamp(builder, scenario, reference.get_output_port())
+        _add_command_stamp(builder, scenario, pd.GetOutputPort("command"),
+                           supervisor.GetOutputPort("fault"), reference.get_output_port())
     builder.ExportOutput(supervisor.GetOutputPort("fault"), "fault")
     inputs.export()
     controller = builder.Build()
@@ -297,7 +316,8 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
     inputs.connect("joint", previewer.GetInputPort("joint_state"), state.get_input_port(0))
     inputs.connect("pressures", state.get_input_port(1))
     _spool(builder, scenario, model, command, inputs, state.get_input_port(2))
-    consumers = [nmpc]
+    consumers = [nmpc, _add_coasting(builder, scenario, inputs, nmpc, state.get_output_port(),
+                                     command)]
     if delays.compensate:
         compensator = builder.AddNamedSystem("delay_compensator", DelayCompensator(
             nmpc.model, ts, scenario.measurement_age_s(), delays.valve_dead_time_s))
@@ -338,22 +358,50 @@ def _add_nmpc(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
             builder.Connect(gain.GetOutputPort("flow_gain"), consumer.GetInputPort("flow_gain"))
         builder.ExportOutput(gain.GetOutputPort("flow_gain"), "flow_gain_estimate")
     builder.ExportOutput(command, "valve_command")
-    _add_command_stamp(builder, scenario, previewer.GetOutputPort("reference_now"))
+    _add_command_stamp(builder, scenario, nmpc.GetOutputPort("planned_commands"),
+                       supervisor.GetOutputPort("fault"), previewer.GetOutputPort("reference_now"))
     builder.ExportOutput(nmpc.GetOutputPort("solve_record"), "solve_record")
     for name in ("reference_now", "preview", "horizon_end_pose"):
         builder.ExportOutput(previewer.GetOutputPort(name), name)
     builder.ExportOutput(state.get_output_port(), "measured_state")
 
 
-def _add_command_stamp(builder: DiagramBuilder, scenario: Scenario,
-                       reference: OutputPort) -> None:
-    """What goes with each valve command to the machine's valve driver
-    (`systems.command_stamp.CommandStamp`, "command_stamp"): its sequence number and time, and
-    the reference tracked then, exported as command_stamp and command_reference."""
+def _add_coasting(builder: DiagramBuilder, scenario: Scenario, inputs: _Inputs,
+                  nmpc: NmpcController, state: OutputPort, command: OutputPort) -> ModelCoaster:
+    """What a faulted input coasts on (issue 21: a stale or missing sensor coasted by the
+    estimator for fault_handling.coast_s): the joint, the pressures and a sensed spool on
+    the NMPC's own model from the state it read at the last sample under the command sent
+    ("state_coaster", split by "coasted_state"); the body pose on the body's velocity
+    ("body_pose_coaster"). Returns the model coaster (it reads tau_ext, body_pitch and
+    flow_gain as the NMPC does)."""
+    ts = scenario.nmpc.timing.sample_time_s
+    coaster = builder.AddNamedSystem("state_coaster", ModelCoaster(nmpc.model, ts))
+    builder.Connect(state, coaster.GetInputPort("state"))
+    builder.Connect(command, coaster.GetInputPort("command"))
+    split = builder.AddNamedSystem("coasted_state", Demultiplexer([2, 2, 2]))
+    builder.Connect(coaster.GetOutputPort("state"), split.get_input_port())
+    for i, name in enumerate(("joint", "pressures", "spool")):
+        inputs.coast(name, split.get_output_port(i))
+    pose = builder.AddNamedSystem("body_pose_coaster", RateCoaster(3, ts))
+    # As read, not as fused: the fused velocity reads the pose (an algebraic loop).
+    inputs.connect_read("body_pose", pose.GetInputPort("value"))
+    inputs.connect_read("body_velocity", pose.GetInputPort("rate"))
+    inputs.coast("body_pose", pose.GetOutputPort("value"))
+    return coaster
+
+
+def _add_command_stamp(builder: DiagramBuilder, scenario: Scenario, planned: OutputPort,
+                       fault: OutputPort, reference: OutputPort) -> None:
+    """The command message to the machine's valve driver (`systems.command_stamp.
+    MESSAGE_PORTS`, from "command_stamp", `CommandStamp`): the controller's planned commands
+    (centre in the fault supervisor's safe state, as its command), their sequence number and
+    time, the reference tracked then and the checksum of it all."""
     stamp = builder.AddNamedSystem("command_stamp", CommandStamp(
-        scenario.nmpc.timing.sample_time_s))
-    builder.Connect(reference, stamp.get_input_port())
-    for name in ("command_stamp", "command_reference"):
+        scenario.nmpc.timing.sample_time_s, command_plan_length(scenario)))
+    builder.Connect(planned, stamp.GetInputPort("planned"))
+    builder.Connect(fault, stamp.GetInputPort("fault"))
+    builder.Connect(reference, stamp.GetInputPort("reference"))
+    for name in MESSAGE_PORTS:
         builder.ExportOutput(stamp.GetOutputPort(name), name)
 
 

@@ -31,8 +31,9 @@ ACCELERATION_BOUND = 1.0
 """How the jump check's tolerance grows with the time since the last valid value (its unit
 per s^2; rad/s^2 for the joint), so that a value that comes back after a long fault is taken
 again. Not the arm's own bound (it accelerates at up to ~10 rad/s^2): the trapezoid of the rate
-is near exact between two checks, and a spike must stay caught for longer than
-fault_handling.coast_s (0.05 rad for 0.28 s)."""
+is near exact between two checks. A 0.05 rad spike stays caught for 0.28 s: shorter than
+fault_handling.coast_s, so an offset that lasts longer is taken again without a safe state
+(checking against the model-coasted value instead would hold it; not done)."""
 
 
 def jump_tolerance(base: float, elapsed_s: float) -> float:
@@ -72,14 +73,16 @@ class InputMonitor(LeafSystem):
     controller's samples, check_period_s) it classifies the message (`message_code`) and
     compares it with the message of the previous check: a sequence that advanced by more than
     check_period_s / period_s is a GAP; with check_freeze, a value repeating bit for bit under
-    fresh stamps for settings.freeze_s is FROZEN.
+    fresh stamps for settings.freeze_s (from the check that first read it) is FROZEN.
 
     Input ports:
       value: the signal (size values).
       stamp: [sequence, time (s)] of its message.
+      coasted: what the input coasts on while invalid (optional: a `systems.state_coaster`
+        model's prediction; unconnected, or not finite, the last valid value).
     Output ports:
-      value: the input if valid now, else the last valid value (with rate_pair, its value
-        extrapolated on its rate from the last valid check).
+      value: the input if valid now, else `coasted` or the last valid value (with rate_pair,
+        its value extrapolated on its rate from the last valid check).
       status: [code, since (s): the check that found the current invalid state (NaN: valid)].
     Discrete state: [last valid value (size)], [code, since, sequence at the last check,
       time the value began repeating (NaN: it changed), time of the last valid check (NaN:
@@ -103,6 +106,7 @@ class InputMonitor(LeafSystem):
         self._freeze_s = settings.freeze_s if check_freeze else math.inf
         self._value = self.DeclareVectorInputPort("value", size)
         self._stamp = self.DeclareVectorInputPort("stamp", 2)
+        self._coasted = self.DeclareVectorInputPort("coasted", size)
         self._valid = self.DeclareDiscreteState(size)
         self._status = self.DeclareDiscreteState(np.array([OK, math.nan, 0.0, math.nan, math.nan]))
         self.DeclarePeriodicDiscreteUpdateEvent(check_period_s, 0.0, self._check)
@@ -137,6 +141,23 @@ class InputMonitor(LeafSystem):
         return bool(abs(value[self._pair[0]] - predicted(previous, value, self._pair, elapsed))
                     > jump_tolerance(self._jump, elapsed))
 
+    def _repeat_start(self, context, value: np.ndarray, stamp: np.ndarray) -> float:
+        """Since when the value has repeated bit for bit under fresh stamps: the check that
+        first read it (NaN: it does not repeat the last valid value)."""
+        status = context.get_discrete_state(self._status).get_value()
+        if not (stamp[0] > status[2]
+                and np.array_equal(value, context.get_discrete_state(self._valid).get_value())):
+            return math.nan
+        return status[4] if math.isnan(status[3]) else status[3]
+
+    def _frozen(self, context, value: np.ndarray) -> bool:
+        """Whether the value has repeated for freeze_s by now (read between the checks too,
+        so that the sample that finds a freeze already reads the coasted value)."""
+        if self._freeze_s == math.inf:
+            return False
+        start = self._repeat_start(context, value, self._stamp.Eval(context))
+        return context.get_time() - start >= self._freeze_s - 1e-9
+
     def _check(self, context, discrete_state):
         t = context.get_time()
         value, stamp = self._value.Eval(context), self._stamp.Eval(context)
@@ -146,9 +167,10 @@ class InputMonitor(LeafSystem):
         previous = context.get_discrete_state(self._valid).get_value()
         if code == OK and self._jumped(context, value):
             code = JUMP
-        if code == OK and stamp[0] > last_sequence and np.array_equal(value, previous):
-            repeating_since = t if math.isnan(repeating_since) else repeating_since
-            if t - repeating_since >= self._freeze_s:
+        repeat_start = self._repeat_start(context, value, stamp)
+        if code == OK and not math.isnan(repeat_start):
+            repeating_since = repeat_start
+            if t - repeat_start >= self._freeze_s - 1e-9:
                 code = FROZEN
         elif code == OK:
             repeating_since = math.nan
@@ -165,9 +187,15 @@ class InputMonitor(LeafSystem):
     def _calc_value(self, context, output: BasicVector):
         code = context.get_discrete_state(self._status).GetAtIndex(0)
         value = self._value.Eval(context)
-        if code != FROZEN and self._code(context) == OK and not self._jumped(context, value):
+        if (code != FROZEN and self._code(context) == OK and not self._jumped(context, value)
+                and not self._frozen(context, value)):
             output.SetFromVector(value)
             return
+        if self._coasted.HasValue(context):
+            coasted = self._coasted.Eval(context)
+            if np.all(np.isfinite(coasted)):
+                output.SetFromVector(coasted)
+                return
         coasted = context.get_discrete_state(self._valid).get_value().copy()
         valid_at = context.get_discrete_state(self._status).GetAtIndex(4)
         if self._pair is not None and not math.isnan(valid_at):
@@ -206,8 +234,9 @@ class FaultSupervisor(LeafSystem):
     """The controller's fault state and its safe state.
 
     Safe (the command replaced by centre, 0) while an input has been invalid (coasted) for
-    settings.coast_s or longer, or while more than settings.max_fallback_samples solves in a
-    row have failed; otherwise the command passes unchanged. Decisions are taken at the
+    settings.coast_s or longer (every input stale, PEER_LOST, included: a short outage of the
+    whole bus is coasted through), or while more than settings.max_fallback_samples solves
+    in a row have failed; otherwise the command passes unchanged. Decisions are taken at the
     controller's samples (sample_time_s), where the command changes anyway.
 
     Input ports:
