@@ -311,3 +311,27 @@ def test_the_driver_reports_the_element_it_plays_and_the_outcome_names_it():
     assert metrics["fault_outcome"] == "valve driver played its plan"
     assert fault_metrics(t, np.zeros((t.size, 4)), np.zeros_like(t), command, command,
                          ["joint"], np.zeros_like(t))["fault_outcome"] == "not flagged"
+
+
+def test_the_driver_checks_each_message_once_and_by_its_values(monkeypatch):
+    """The message's check (the CRC) runs once per message, not on every evaluation of the
+    driver's output (the memo is by value); a message changed in place under the same stamp is
+    checked again and refused."""
+    import dozer_drake.systems.valve_driver as valve_driver
+
+    checks = []
+    real = valve_driver.plan_checksum
+    monkeypatch.setattr(valve_driver, "plan_checksum",
+                        lambda plan, header: checks.append(1) or real(plan, header))
+    plan = [0.1, -0.2, 0.3, -0.4, 0.5]
+    driver = _driver(watchdog_periods=100)
+    context = driver.CreateDefaultContext()
+    _fix(driver, context, plan, 3, 0.08)
+    _latch_at(driver, context, 0.08)
+    for t in np.linspace(0.081, 0.119, 40):
+        assert _output(driver, context, t) == plan[0]
+    assert len(checks) <= 2  # the latch's read and the outputs': one message
+    # Garbled in place: same stamp and checksum, one value changed.
+    driver.GetInputPort("command_plan").FixValue(context, [0.9, -0.2, 0.3, -0.4, 0.5])
+    assert _output(driver, context, 0.1) == plan[0]  # refused: the held plan plays
+    assert len(checks) >= 2

@@ -177,13 +177,18 @@ def _evaluation_cost(name: str, floor: bool) -> dict:
     from pydrake.systems.primitives import ConstantVectorSource
 
     from dozer_drake.build.machine import build_machine, set_machine_initial_state
-    from dozer_drake.systems.command_stamp import command_message
 
     scenario = _load(name, None, None)
     builder = DiagramBuilder()
     machine = builder.AddNamedSystem("machine", build_machine(scenario))
-    size = machine.GetInputPort("command_plan").size()
-    for port, value in command_message([0.1] * size, 1, 0.5).items():
+    try:
+        from dozer_drake.systems.command_stamp import command_message
+    except ImportError:  # a tree from before the plan-carrying message: command and stamp
+        message = {"valve_command": [0.1], "command_stamp": [1.0, 0.5],
+                   "command_reference": [np.nan, 0.0]}
+    else:
+        message = command_message([0.1] * machine.GetInputPort("command_plan").size(), 1, 0.5)
+    for port, value in message.items():
         source = builder.AddSystem(ConstantVectorSource(value))
         builder.Connect(source.get_output_port(), machine.GetInputPort(port))
     diagram = builder.Build()

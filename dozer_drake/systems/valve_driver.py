@@ -156,6 +156,8 @@ class ValveDriver(LeafSystem):
                     self._reference.Eval(context).tolist(),
                     *self._stamp.Eval(context).tolist()))),
             prerequisites_of_calc={self._stamp.ticket(), self._reference.ticket()})
+        self._checked: tuple = (None, False)
+        """(the last message checked by `_input`, as its values; whether it was valid)."""
         self.DeclareVectorOutputPort("spool_command", 1, self._calc_spool_command)
         self.DeclareVectorOutputPort("plan_element", 1, self._calc_plan_element)
 
@@ -170,10 +172,19 @@ class ValveDriver(LeafSystem):
         # evaluation, where numpy scalar arithmetic costs more than the logic.
         plan = self._plan.Eval(context).tolist()
         stamp = self._stamp.Eval(context).tolist()
-        if not _valid(plan, stamp, self._checksum.Eval(context).item(0),
-                      self._header.Eval(context)):
+        checksum = self._checksum.Eval(context).item(0)
+        reference = self._reference.Eval(context).tolist()
+        theta1_ref = reference[0]
+        # The check is a pure function of the message's values, which change at the samples
+        # only: the last message checked is remembered by value (Drake's cache cannot tell:
+        # every input source here reads the time), so the CRC runs once per message. A NaN
+        # (no reference) compares as None: NaN equals nothing, itself included.
+        key = (plan, stamp, checksum, [r if r == r else None for r in reference])
+        if key != self._checked[0]:
+            self._checked = (key, _valid(plan, stamp, checksum, self._header.Eval(context)))
+        if not self._checked[1]:
             return None
-        return plan, stamp, self._reference.Eval(context).item(0)
+        return plan, stamp, theta1_ref
 
     @staticmethod
     def _arrived_s(message, clock) -> float:
