@@ -107,6 +107,8 @@ class CommandStamp(LeafSystem):
             "header_checksum", ValueProducer(allocate=lambda: AbstractValue.Make(0.0),
                                              calc=self._calc_header),
             prerequisites_of_calc={self.xd_ticket()})
+        self._checksummed: tuple = (None, math.nan)
+        """(the last (plan, header checksum) checksummed, its checksum)."""
         self.DeclareVectorOutputPort("command_checksum", 1, self._calc_checksum)
 
     def _update(self, context, discrete_state):
@@ -129,5 +131,9 @@ class CommandStamp(LeafSystem):
             time_s))
 
     def _calc_checksum(self, context, output: BasicVector):
-        output.SetAtIndex(0, plan_checksum(self._plan.Eval(context).tolist(),
-                                           self._header.Eval(context)))
+        # Computed on every derivative evaluation (its sources read the time) but a function
+        # of the plan and the header only, which change at the samples: remembered by value.
+        key = (self._plan.Eval(context).tolist(), self._header.Eval(context))
+        if key != self._checksummed[0]:
+            self._checksummed = (key, plan_checksum(*key))
+        output.SetAtIndex(0, self._checksummed[1])
