@@ -11,8 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, LeafSystem
 
 from dozer_drake.model import kinematics, physics
 from dozer_drake.parameters import MachineParams, ValveDriverSettings
@@ -38,21 +37,15 @@ def valid_command(plan, stamp, reference, checksum: float) -> bool:
     controller's range [-1, 1], a finite time stamp, a sequence number >= 1 (0 is the empty
     message a subscriber holds before any arrives), and its checksum that of its contents
     (`command_checksum`: a value garbled on the way, in range or not, fails it)."""
-    return _valid(plan, stamp, checksum,
-                  header_checksum(reference, stamp[SEQUENCE], stamp[SENT_S]))
-
-
-def _valid(plan, stamp, checksum: float, header: float) -> bool:
-    """`valid_command` given the checksum of the stamp and reference (`header_checksum`)."""
-    # Comparisons per element, not np.all(np.isfinite(...)): called on every derivative
-    # evaluation, where numpy's reductions on a few elements cost more than the driver's logic
-    # (a NaN fails every comparison).
+    # Comparisons per element, not np.all(np.isfinite(...)): numpy's reductions on a few
+    # elements cost more than the driver's logic (a NaN fails every comparison).
     if not all(-1.0 <= u <= 1.0 for u in plan):
         return False
     if not (stamp[SEQUENCE] >= 1 and math.isfinite(stamp[SEQUENCE])
             and math.isfinite(stamp[SENT_S])):
         return False
-    return checksum == plan_checksum(plan, header)
+    return checksum == plan_checksum(
+        plan, header_checksum(reference, stamp[SEQUENCE], stamp[SENT_S]))
 
 
 def plan_index(latch_s: float, sent_s: float, sample_time_s: float) -> int:
@@ -147,15 +140,6 @@ class ValveDriver(LeafSystem):
         # The latch samples at the controller's sample times, when commands change anyway: a
         # per-step event would change the integrator's steps (and so every result).
         self.DeclarePeriodicDiscreteUpdateEvent(sample_time_s, 0.0, self._latch)
-        # The stamp's and the reference's checksum, cached on those two inputs: they change
-        # with each message, the plan (and the time) on every evaluation.
-        self._header = self.DeclareCacheEntry(
-            "header_checksum", ValueProducer(
-                allocate=lambda: AbstractValue.Make(0.0),
-                calc=lambda context, value: value.set_value(header_checksum(
-                    self._reference.Eval(context).tolist(),
-                    *self._stamp.Eval(context).tolist()))),
-            prerequisites_of_calc={self._stamp.ticket(), self._reference.ticket()})
         self._checked: tuple = (None, False)
         """(the last message checked by `_input`, as its values; whether it was valid)."""
         self.DeclareVectorOutputPort("spool_command", 1, self._calc_spool_command)
@@ -181,7 +165,7 @@ class ValveDriver(LeafSystem):
         # (no reference) compares as None: NaN equals nothing, itself included.
         key = (plan, stamp, checksum, [r if r == r else None for r in reference])
         if key != self._checked[0]:
-            self._checked = (key, _valid(plan, stamp, checksum, self._header.Eval(context)))
+            self._checked = (key, valid_command(plan, stamp, reference, checksum))
         if not self._checked[1]:
             return None
         return plan, stamp, theta1_ref
